@@ -1,1 +1,54 @@
-"""Package."""
+"""Mission client of the companion daemon: ``takeoff``, ``goto``, ``drop``, ``land``, ``status``.
+
+>>> from mission import drop_sync  # doctest: +SKIP
+>>> report = drop_sync(0.095, dob="hybrid")  # doctest: +SKIP
+>>> report.accepted, report.l2_m  # doctest: +SKIP
+(True, 0.41)
+
+Wire format: :mod:`mission.schema`. CLI: ``python -m mission --help``.
+"""
+
+from mission.client import (
+    DEFAULT_CONNECT,
+    DEFAULT_VEHICLE,
+    MissionError,
+    MissionTimeoutError,
+    MissionUnreachableError,
+    drop,
+    drop_sync,
+    goto,
+    goto_sync,
+    land,
+    land_sync,
+    read_token_file,
+    request,
+    status,
+    status_sync,
+    takeoff,
+    takeoff_sync,
+)
+from mission.schema import DropReport, Reply, ReplyCode, StatusReply
+
+__all__ = [
+    "DEFAULT_CONNECT",
+    "DEFAULT_VEHICLE",
+    "DropReport",
+    "MissionError",
+    "MissionTimeoutError",
+    "MissionUnreachableError",
+    "Reply",
+    "ReplyCode",
+    "StatusReply",
+    "drop",
+    "drop_sync",
+    "goto",
+    "goto_sync",
+    "land",
+    "land_sync",
+    "read_token_file",
+    "request",
+    "status",
+    "status_sync",
+    "takeoff",
+    "takeoff_sync",
+]

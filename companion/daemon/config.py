@@ -1,0 +1,244 @@
+"""The daemon's configuration: pydantic models loaded from TOML.
+
+Every field has a default, and the defaults fly the built-in SITL on loopback, so
+``companion run`` with no file at all works against ``python -m sitl``. Unknown keys are
+errors (``extra="forbid"``) so that a typo in a config file never silently falls back to a
+default.
+
+>>> cfg = load_config(None)
+>>> cfg.vehicle.name, cfg.vehicle.mavlink_url, cfg.control.mode
+('drone1', 'udpin://127.0.0.1:14540', 'thrust')
+>>> cfg.mocap_key
+'vicon/drone1/pose'
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from companion.errors import ConfigError
+
+__all__ = [
+    "AuthConfig",
+    "CompanionConfig",
+    "ControlConfig",
+    "DobMode",
+    "FailsafeConfig",
+    "HoverConfig",
+    "LimitsConfig",
+    "LogConfig",
+    "PayloadConfig",
+    "ReleaseConfig",
+    "VehicleConfig",
+    "ZenohConfig",
+    "default_log_directory",
+    "load_config",
+]
+
+DobMode = Literal["none", "standard", "hybrid"]
+ActuationMode = Literal["thrust", "position"]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class VehicleConfig(_Model):
+    """Which vehicle, and the MAVLink link to its autopilot."""
+
+    name: str = Field("drone1", pattern=r"^[A-Za-z0-9_-]{1,64}$")
+    mavlink_url: str = "udpin://127.0.0.1:14540"
+    #: ``auto`` detects PX4 or ArduPilot from the autopilot type in the HEARTBEAT.
+    autopilot: Literal["auto", "px4", "ardupilot"] = "auto"
+    connect_timeout_s: float = Field(20.0, gt=0.0)
+    #: Hover thrust if the autopilot parameter cannot be read (normalised 0..1).
+    fallback_hover_thrust: float = Field(0.5, gt=0.0, lt=1.0)
+
+
+class ZenohConfig(_Model):
+    """zenoh endpoints: the session connects to the SITL / VICON bridge and listens for the
+    mission client. Loopback only by default (see the README's security section)."""
+
+    connect: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7448"])
+    #: Mocap key; ``None`` means ``vicon/<vehicle name>/pose``.
+    mocap_key: str | None = None
+    #: Extra zenoh config (path -> value), e.g. TLS and access control.
+    extra: dict[str, Any] = Field(default_factory=dict)
+
+
+class ControlConfig(_Model):
+    """The control loop: actuation mode, DOB setting and its design."""
+
+    mode: ActuationMode = "thrust"
+    #: DOB setting used by a drop request that names none.
+    dob: DobMode = "standard"
+    #: Learning-filter method for the hybrid DOB's learning signal.
+    method: Literal["paper", "weighted", "lifted"] = "paper"
+    #: JSON design file (P̂, M, Q per mode) written by the experiment; ``None`` = built-in.
+    design_file: Path | None = None
+    sample_time_s: float = Field(0.01, gt=0.0, le=0.1)
+    #: Motor/thrust lag of the built-in thrust-mode model, seconds.
+    motor_lag_s: float = Field(0.03, gt=0.0, le=0.5)
+    #: Q-filter cut-off of the built-in thrust-mode design, hertz.
+    thrust_q_cutoff_hz: float = Field(2.0, gt=0.0, le=20.0)
+    #: Vehicle mass with payload used by the built-in thrust-mode model, kg.
+    vehicle_mass_kg: float = Field(1.35, gt=0.0)
+    #: xy position hold of the thrust mode (PX4 MPC_XY_* defaults).
+    xy_p: float = Field(0.95, ge=0.0)
+    xy_vel_p: float = Field(1.8, ge=0.0)
+    xy_vel_i: float = Field(0.4, ge=0.0)
+    xy_vel_d: float = Field(0.2, ge=0.0)
+    xy_vel_max_m_s: float = Field(1.0, gt=0.0)
+
+
+class LimitsConfig(_Model):
+    """Limits of the DOB output and of the thrust command; any limit that fires is logged."""
+
+    #: DOB output limits in thrust mode (normalised thrust, per second).
+    thrust_dob_max_abs: float = Field(0.15, gt=0.0)
+    thrust_dob_max_rate_per_s: float = Field(5.0, gt=0.0)
+    #: DOB output limits in position mode (metres, metres per second).
+    position_dob_max_abs_m: float = Field(0.4, gt=0.0)
+    position_dob_max_rate_m_s: float = Field(4.0, gt=0.0)
+    thrust_min: float = Field(0.12, ge=0.0, le=1.0)
+    thrust_max: float = Field(0.9, ge=0.0, le=1.0)
+    max_tilt_deg: float = Field(10.0, gt=0.0, le=45.0)
+
+    @model_validator(mode="after")
+    def _thrust_order(self) -> LimitsConfig:
+        if self.thrust_min >= self.thrust_max:
+            raise ValueError("limits.thrust_min must be below limits.thrust_max")
+        return self
+
+
+class HoverConfig(_Model):
+    """What "hovering steadily" means before a drop is accepted."""
+
+    default_alt_m: float = Field(1.0, gt=0.2, le=10.0)
+    tolerance_m: float = Field(0.08, gt=0.0)
+    max_speed_m_s: float = Field(0.15, gt=0.0)
+    #: The altitude error must have stayed within tolerance for this long.
+    steady_s: float = Field(1.0, ge=0.0)
+    #: Settle time after offboard entry before takeoff reports ready.
+    settle_s: float = Field(2.0, ge=0.0)
+    takeoff_timeout_s: float = Field(30.0, gt=0.0)
+
+
+class ReleaseConfig(_Model):
+    """How the payload is released: DO_GRIPPER (default), DO_SET_ACTUATOR or DO_SET_SERVO."""
+
+    method: Literal["gripper", "actuator", "servo"] = "gripper"
+    gripper_instance: int = Field(1, ge=1)
+    actuator_index: int = Field(1, ge=1, le=6)
+    actuator_value: float = Field(1.0, ge=-1.0, le=1.0)
+    servo_instance: int = Field(9, ge=1)
+    servo_pwm: int = Field(1900, ge=800, le=2200)
+    ack_timeout_s: float = Field(3.0, gt=0.0)
+
+
+class PayloadConfig(_Model):
+    capacity_kg: float = Field(0.19, gt=0.0)
+    release: ReleaseConfig = ReleaseConfig()
+    #: Drop window recorded from the release command (paper: 7.7 s).
+    window_s: float = Field(7.7, gt=1.0)
+
+
+class FailsafeConfig(_Model):
+    """Stale mocap and lost-link behaviour (issue 6)."""
+
+    stale_mocap_timeout_s: float = Field(0.2, gt=0.0)
+    stale_mocap_action: Literal["hold", "land"] = "hold"
+    #: Without a HEARTBEAT for this long the link counts as lost (MAVSDK uses 3 s).
+    link_lost_timeout_s: float = Field(3.0, gt=0.0)
+    reconnect_initial_s: float = Field(0.5, gt=0.0)
+    reconnect_max_s: float = Field(8.0, gt=0.0)
+    reconnect_jitter: float = Field(0.25, ge=0.0, le=1.0)
+    resume_offboard_after_reconnect: bool = False
+
+
+class LogConfig(_Model):
+    #: ``None``: ``$LOGS_DIRECTORY``, else ``$STATE_DIRECTORY/logs``, else
+    #: ``$XDG_STATE_HOME/companion/logs`` (``~/.local/state/companion/logs``).
+    directory: Path | None = None
+    #: Rotate to a new file after this many megabytes.
+    rotate_mb: float = Field(256.0, gt=0.0)
+
+
+class AuthConfig(_Model):
+    #: Per-vehicle token file (mode 0600, service user). ``None`` = no token check
+    #: (loopback development only).
+    token_file: Path | None = None
+
+
+class CompanionConfig(_Model):
+    """Root of the daemon's configuration (one TOML file, one table per section)."""
+
+    vehicle: VehicleConfig = VehicleConfig()
+    zenoh: ZenohConfig = ZenohConfig()
+    control: ControlConfig = ControlConfig()
+    limits: LimitsConfig = LimitsConfig()
+    hover: HoverConfig = HoverConfig()
+    payload: PayloadConfig = PayloadConfig()
+    failsafe: FailsafeConfig = FailsafeConfig()
+    log: LogConfig = LogConfig()
+    auth: AuthConfig = AuthConfig()
+
+    @property
+    def mocap_key(self) -> str:
+        return self.zenoh.mocap_key or f"vicon/{self.vehicle.name}/pose"
+
+    @property
+    def log_directory(self) -> Path:
+        return self.log.directory or default_log_directory()
+
+    def snapshot(self) -> dict[str, Any]:
+        """JSON-ready dict of the effective config (for the ``/config`` log channel)."""
+        data: dict[str, Any] = self.model_dump(mode="json")
+        data["effective"] = {"mocap_key": self.mocap_key, "log_directory": str(self.log_directory)}
+        return data
+
+
+def default_log_directory(env: dict[str, str] | None = None) -> Path:
+    """Where flight logs go when the config does not say (systemd's directories first)."""
+    env = dict(os.environ) if env is None else env
+    if env.get("LOGS_DIRECTORY"):
+        return Path(env["LOGS_DIRECTORY"].split(":")[0])
+    if env.get("STATE_DIRECTORY"):
+        return Path(env["STATE_DIRECTORY"].split(":")[0]) / "logs"
+    base = env.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+    return Path(base) / "companion" / "logs"
+
+
+def load_config(path: str | Path | None) -> CompanionConfig:
+    """Load and validate a TOML config; ``None`` gives the defaults (built-in SITL).
+
+    Raises :class:`~companion.errors.ConfigError` naming the file and the offending field.
+    """
+    if path is None:
+        return CompanionConfig()
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"cannot read config {p}: {exc}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config {p} is not valid TOML: {exc}") from exc
+    try:
+        cfg = CompanionConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(f"invalid config {p}: {exc}") from exc
+    if cfg.control.design_file is not None and not cfg.control.design_file.is_absolute():
+        design = (p.parent / cfg.control.design_file).resolve()
+        cfg = cfg.model_copy(
+            update={"control": cfg.control.model_copy(update={"design_file": design})}
+        )
+    if not math.isfinite(cfg.payload.capacity_kg):
+        raise ConfigError(f"invalid config {p}: payload.capacity_kg must be finite")
+    return cfg

@@ -1,0 +1,359 @@
+"""The pure per-sample control law of the daemon: baseline C, xy hold and the DOB.
+
+No I/O and no asyncio: the daemon calls :meth:`ControlLaw.step` once per mocap pose, and the
+faster-than-real-time simulation and the dataset flights call the very same object in-process.
+
+Signals per actuation mode (docs/ARCHITECTURE.md, "Signals of the DOB"):
+
+* ``thrust``: C is the PX4-style altitude controller (``companion.control.baseline``); its
+  output deviation from the hover thrust is ``u_a1``; the DOB gives ``u_a2 = u_a1 − d̂_a`` and
+  the commanded collective thrust is ``hover + u_a2`` (tilt-compensated, limited). xy is held by
+  a PX4-like cascade (P on position, PID on velocity) giving small roll/pitch angles; yaw held.
+* ``position``: the autopilot's position controller is the baseline, ``u_a1 = z_ref`` and
+  ``u_a2 = z_ref − d̂_a`` is sent as the altitude setpoint (``z_ned = −u_a2``); xy held.
+
+The DOB runs in deviation variables about the operating point at the instant it is enabled
+(``z − z_op``, ``u − u_op``) from a zero state, so enabling it in a steady hover is bumpless:
+d̂ starts at exactly 0 and the command is continuous. The hybrid DOB's learning signal d̂_l is
+loaded before the release and starts at the sample after :meth:`ControlLaw.begin_drop`, which
+the daemon calls at the instant the release command is sent (the paper's Algorithm 1).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.control.baseline import AltitudeController, AltitudeGains
+from companion.control.dob import DobLimits, DobSample, HybridDOB
+from companion.control.lti import DiscreteTF
+from companion.daemon.config import CompanionConfig, DobMode
+from companion.daemon.dob_design import G_M_S2, DobDesign
+
+__all__ = ["ControlLaw", "ControlOutput", "DobRecord", "DropWindow", "Setpoint"]
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """One offboard setpoint. Thrust mode uses ``thrust_norm`` and the angles (degrees, NED
+    yaw); position mode uses the NED position (metres). Both carry the xy hold target."""
+
+    t_s: float
+    mode: str
+    thrust_norm: float
+    roll_deg: float
+    pitch_deg: float
+    yaw_deg: float
+    x_ned_m: float
+    y_ned_m: float
+    z_ned_m: float
+
+    def to_log(self) -> dict[str, Any]:
+        if self.mode == "thrust":
+            return {
+                "t_s": self.t_s,
+                "mode": self.mode,
+                "thrust_norm": self.thrust_norm,
+                "roll_deg": self.roll_deg,
+                "pitch_deg": self.pitch_deg,
+                "yaw_deg": self.yaw_deg,
+            }
+        return {
+            "t_s": self.t_s,
+            "mode": self.mode,
+            "x_ned_m": self.x_ned_m,
+            "y_ned_m": self.y_ned_m,
+            "z_ned_m": self.z_ned_m,
+            "yaw_deg": self.yaw_deg,
+        }
+
+
+@dataclass(frozen=True, slots=True)
+class DobRecord:
+    """The DOB internals of one sample (``/dob`` channel), DOB-channel units."""
+
+    t_s: float
+    dob: str
+    mode: str
+    z_m: float
+    z_ref_m: float
+    u_a1: float
+    d_hat_o: float
+    d_hat_l: float
+    d_hat_a: float
+    u_a2: float
+    limited: bool
+
+    def to_log(self) -> dict[str, Any]:
+        return {f: getattr(self, f) for f in self.__slots__}
+
+
+@dataclass(frozen=True, slots=True)
+class ControlOutput:
+    setpoint: Setpoint
+    dob: DobRecord
+    #: Names of the limits that fired on this sample (``dob``, ``thrust``, ``tilt``).
+    limits: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class DropWindow:
+    """Samples of the drop window: time (s, from the release command), z and z_ref (m)."""
+
+    t_s: NDArray[np.float64]
+    z_m: NDArray[np.float64]
+    z_ref_m: NDArray[np.float64]
+
+
+class _Filtered:
+    """First-order low-pass differentiator (backward difference, cut-off ``fc_hz``)."""
+
+    def __init__(self, fc_hz: float) -> None:
+        self._tau = 1.0 / (2.0 * math.pi * fc_hz)
+        self._last: float | None = None
+        self.value = 0.0
+
+    def reset(self, x: float | None = None, value: float = 0.0) -> None:
+        self._last, self.value = x, value
+
+    def update(self, x: float, dt_s: float) -> float:
+        if self._last is not None and dt_s > 0.0:
+            raw = (x - self._last) / dt_s
+            alpha = dt_s / (self._tau + dt_s)
+            self.value += alpha * (raw - self.value)
+        self._last = x
+        return self.value
+
+
+class _XyHold:
+    """PX4-like xy hold: P on position → velocity setpoint, PID on velocity → acceleration,
+    mapped to roll/pitch (NED, FRD body) for the held yaw. Mocap frame in, x fwd / y left."""
+
+    def __init__(self, cfg: CompanionConfig) -> None:
+        c = cfg.control
+        self._p, self._vp, self._vi, self._vd = c.xy_p, c.xy_vel_p, c.xy_vel_i, c.xy_vel_d
+        self._vmax = c.xy_vel_max_m_s
+        self._tilt_max = math.radians(cfg.limits.max_tilt_deg)
+        self._vel = (_Filtered(5.0), _Filtered(5.0))
+        self._acc = (_Filtered(5.0), _Filtered(5.0))
+        self._integ = [0.0, 0.0]
+
+    def reset(self, xy_ned: tuple[float, float]) -> None:
+        for i in range(2):
+            self._vel[i].reset(xy_ned[i])
+            self._acc[i].reset(0.0)
+            self._integ[i] = 0.0
+
+    def step(
+        self,
+        xy_ned: tuple[float, float],
+        target_ned: tuple[float, float],
+        yaw_rad: float,
+        dt_s: float,
+    ) -> tuple[float, float, bool]:
+        acc = [0.0, 0.0]
+        for i in range(2):
+            v = self._vel[i].update(xy_ned[i], dt_s)
+            dv = self._acc[i].update(v, dt_s)
+            v_sp = max(-self._vmax, min(self._vmax, self._p * (target_ned[i] - xy_ned[i])))
+            ev = v_sp - v
+            acc[i] = self._vp * ev + self._integ[i] - self._vd * dv
+            self._integ[i] = max(-1.0, min(1.0, self._integ[i] + self._vi * ev * dt_s))
+        # NED acceleration -> body (forward, right) -> pitch (nose up = backwards), roll.
+        cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+        a_fwd = cy * acc[0] + sy * acc[1]
+        a_right = -sy * acc[0] + cy * acc[1]
+        pitch = -math.atan2(a_fwd, G_M_S2)
+        roll = math.atan2(a_right, G_M_S2)
+        limited = max(abs(pitch), abs(roll)) > self._tilt_max
+        pitch = max(-self._tilt_max, min(self._tilt_max, pitch))
+        roll = max(-self._tilt_max, min(self._tilt_max, roll))
+        return roll, pitch, limited
+
+
+def _tf(c: Any, dt_s: float) -> DiscreteTF:
+    return DiscreteTF.from_z_inverse(list(c.num), list(c.den), dt_s)
+
+
+class ControlLaw:
+    """Baseline C + xy hold + standard/hybrid DOB, stepped once per mocap sample.
+
+    ``config``: the daemon config (mode, limits, gains); ``design``: the DOB design of the
+    configured mode; ``hover_thrust``: the autopilot's hover thrust (normalised 0..1, thrust
+    mode only).
+    """
+
+    def __init__(
+        self, config: CompanionConfig, design: DobDesign, *, hover_thrust: float = 0.5
+    ) -> None:
+        if design.mode != config.control.mode:
+            raise ValueError(
+                f"design is for {design.mode!r}, config mode is {config.control.mode!r}"
+            )
+        self.config = config
+        self.design = design
+        self.mode = config.control.mode
+        self.hover_thrust = float(hover_thrust)
+        self.dt_s = design.dt_s
+        lim = config.limits
+        if self.mode == "thrust":
+            dob_limits = DobLimits(
+                max_abs=lim.thrust_dob_max_abs, max_rate_per_s=lim.thrust_dob_max_rate_per_s
+            )
+        else:
+            dob_limits = DobLimits(
+                max_abs=lim.position_dob_max_abs_m, max_rate_per_s=lim.position_dob_max_rate_m_s
+            )
+        self._dob = HybridDOB(
+            m=_tf(design.m, self.dt_s), q=_tf(design.q, self.dt_s), limits=dob_limits
+        )
+        self._baseline = AltitudeController(
+            AltitudeGains(
+                MPC_THR_HOVER=self.hover_thrust,
+                MPC_THR_MIN=lim.thrust_min,
+                MPC_THR_MAX=lim.thrust_max,
+            ),
+            dt_s=self.dt_s,
+        )
+        self._xy = _XyHold(config)
+        self.dob_mode: DobMode = "none"
+        self._z_op = 0.0
+        self._u_op = 0.0
+        self._last_u_a1 = 0.0
+        self._last_z: float | None = None
+        self._last_t: float | None = None
+        self.z_ref_m = config.hover.default_alt_m
+        self._target_ned = (0.0, 0.0)
+        self.yaw_deg = 0.0
+        self._drop_t0: float | None = None
+        self._window: list[tuple[float, float, float]] = []
+        self._window_n = round(config.payload.window_s / self.dt_s)
+
+    # ---------------------------------------------------------------- references and resets
+    def set_reference(self, *, z_ref_m: float, x_m: float, y_m: float, yaw_deg: float) -> None:
+        """Hold point in the mocap frame (x fwd, y left, z up, m) and NED yaw (degrees)."""
+        self.z_ref_m = float(z_ref_m)
+        self._target_ned = (float(x_m), -float(y_m))
+        self.yaw_deg = float(yaw_deg)
+
+    def engage(
+        self, *, z_m: float, xy_m: tuple[float, float], thrust_norm: float | None = None
+    ) -> None:
+        """Start closed-loop control bumplessly from the current state (offboard entry):
+        the altitude integrator is set so that C outputs ``thrust_norm`` (default hover)."""
+        thrust = self.hover_thrust if thrust_norm is None else thrust_norm
+        self._baseline.reset(z_m=z_m, thrust_norm=thrust)
+        self._xy.reset((xy_m[0], -xy_m[1]))
+        self._last_z, self._last_t = z_m, None
+        self._last_u_a1 = self.z_ref_m if self.mode == "position" else thrust - self.hover_thrust
+        if self.dob_mode != "none":
+            self._enable_dob(z_m)
+
+    def set_dob(self, dob: DobMode) -> None:
+        """Switch the DOB setting; enabling it is bumpless (deviation variables, zero state)."""
+        if dob == self.dob_mode:
+            return
+        self.dob_mode = dob
+        if dob != "none":
+            self._enable_dob(self._last_z if self._last_z is not None else self.z_ref_m)
+
+    def _enable_dob(self, z_m: float) -> None:
+        self._dob.reset()
+        self._z_op = z_m
+        self._u_op = self._last_u_a1
+
+    # ---------------------------------------------------------------- drop
+    def begin_drop(
+        self, d_l: Sequence[float] | NDArray[np.float64] | None, dob: DobMode, t_s: float
+    ) -> None:
+        """Call at the instant the release command is sent: switches the DOB setting, loads
+        and starts the hybrid learning signal ``d_l`` (DOB-channel units, one per sample) and
+        opens the drop window."""
+        if dob == "hybrid" and d_l is None:
+            raise ValueError("the hybrid DOB needs a learning signal")
+        self.set_dob(dob)
+        if dob == "hybrid" and d_l is not None:
+            self._dob.load_learning_signal(np.asarray(d_l, dtype=float))
+            self._dob.start_learning_signal()
+        self._drop_t0 = float(t_s)
+        self._window = []
+
+    @property
+    def drop_active(self) -> bool:
+        return self._drop_t0 is not None and not self.drop_window_done
+
+    @property
+    def drop_window_done(self) -> bool:
+        return self._drop_t0 is not None and len(self._window) >= self._window_n
+
+    def drop_window(self) -> DropWindow:
+        w = np.asarray(self._window, dtype=float).reshape(-1, 3)
+        return DropWindow(t_s=w[:, 0], z_m=w[:, 1], z_ref_m=w[:, 2])
+
+    # ---------------------------------------------------------------- the per-sample step
+    def step(self, z_m: float, xy_m: tuple[float, float], t_s: float) -> ControlOutput:
+        """One control sample from a mocap pose (z up, m; xy mocap frame, m; t_s seconds)."""
+        dt_s = self.dt_s if self._last_t is None else max(1e-4, min(0.1, t_s - self._last_t))
+        self._last_t = t_s
+        self._last_z = z_m
+        limits: list[str] = []
+        xy_ned = (xy_m[0], -xy_m[1])
+        if self.mode == "thrust":
+            thrust_c = self._baseline.step(z_m=z_m, z_ref_m=self.z_ref_m)
+            u_a1 = thrust_c - self.hover_thrust
+        else:
+            u_a1 = self.z_ref_m
+        self._last_u_a1 = u_a1
+        if self.dob_mode == "none":
+            d_o = d_l = d_a = 0.0
+            u_a2 = u_a1
+            dob_limited = False
+        else:
+            s: DobSample = self._dob.step(z_m - self._z_op, u_a1 - self._u_op)
+            d_o, d_l, d_a, dob_limited = s.d_hat_o, s.d_hat_l, s.d_hat_a, bool(s.limited)
+            u_a2 = u_a1 - d_a
+        if dob_limited:
+            limits.append("dob")
+        yaw_rad = math.radians(self.yaw_deg)
+        if self.mode == "thrust":
+            roll, pitch, tilt_limited = self._xy.step(xy_ned, self._target_ned, yaw_rad, dt_s)
+            if tilt_limited:
+                limits.append("tilt")
+            raw = (self.hover_thrust + u_a2) / max(0.5, math.cos(roll) * math.cos(pitch))
+            thrust = min(self.config.limits.thrust_max, max(self.config.limits.thrust_min, raw))
+            if thrust != raw:
+                limits.append("thrust")
+            sp = Setpoint(
+                t_s,
+                "thrust",
+                thrust,
+                math.degrees(roll),
+                math.degrees(pitch),
+                self.yaw_deg,
+                self._target_ned[0],
+                self._target_ned[1],
+                -self.z_ref_m,
+            )
+        else:
+            sp = Setpoint(
+                t_s,
+                "position",
+                math.nan,
+                0.0,
+                0.0,
+                self.yaw_deg,
+                self._target_ned[0],
+                self._target_ned[1],
+                -u_a2,
+            )
+        rec = DobRecord(
+            t_s, self.dob_mode, self.mode, z_m, self.z_ref_m, u_a1, d_o, d_l, d_a, u_a2, dob_limited
+        )
+        if self._drop_t0 is not None and len(self._window) < self._window_n:
+            self._window.append((t_s - self._drop_t0, z_m, self.z_ref_m))
+        return ControlOutput(sp, rec, tuple(limits))

@@ -1,0 +1,226 @@
+"""DOB designs (P̂, M, Q) per actuation mode: built-in defaults and a JSON design file.
+
+All transfer functions are coefficient lists in powers of z⁻¹ (highest power last), the
+convention of ``companion/data/eq34.json`` and ``DiscreteTF.from_z_inverse``.
+
+Built-in defaults, used until the experiment pipeline identifies P̂ and writes a design file:
+
+* ``position``: the paper's eq. (34) P̂ and Q (section 4: PX4's closed loop z_ref → z,
+  identified on the authors' drone), with M = Q·P̂⁻¹ (eq. 8), which is causal because Q and
+  P̂ both have relative degree 1.
+* ``thrust``: P̂(s) = (g/T_hover) / (s²(τs + 1)) from thrust deviation (normalised) to
+  altitude (m): thrust = T_hover·(1 + a/g) and a first-order motor lag τ. It is discretised with
+  a zero-order hold at Ts. That model has relative degree 3, so its ZOH discretisation has a
+  sampling zero outside the unit circle; the stable inverse mirrors it (1/z_u, DC gain kept,
+  as in ZPETC). Q is the ZOH discretisation of 1/(τ_q s + 1)³ (relative degree 3, unit DC
+  gain), with a default cut-off f_q = 2 Hz: the noise gain of M is then small enough that
+  0.5 mm RMS mocap noise gives well under 1 % thrust RMS in d̂ (checked in the tests).
+
+Design file (JSON, written by the experiment)::
+
+    {"sample_time_s": 0.01,
+     "thrust":   {"P_hat": {"num": [...], "den": [...]}, "Q": {...}, "M": {...}},
+     "position": {"P_hat": {...}, "Q": {...}}}
+
+Each mode is optional; ``M`` is optional (then M = stable inverse of P̂ times Q).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import signal
+
+from companion.control.dob import stable_inverse
+from companion.control.lti import DiscreteTF
+from companion.errors import ConfigError, DesignError
+
+__all__ = [
+    "DobDesign",
+    "TfCoeffs",
+    "builtin_position_design",
+    "builtin_thrust_design",
+    "design_for_mode",
+    "inverse_with_q",
+    "load_design_file",
+]
+
+G_M_S2 = 9.80665
+Mode = Literal["thrust", "position"]
+
+# Paper eq. (34), powers of z^-1 (companion/data/eq34.json).
+_PAPER_P_HAT = ([0.0, 0.4958, -0.4827], [1.0, -1.408, 0.4215])
+_PAPER_Q = ([0.0, 0.4425], [1.0, -0.3679])
+
+
+@dataclass(frozen=True)
+class TfCoeffs:
+    """A SISO discrete transfer function in powers of z⁻¹ (highest power last)."""
+
+    num: tuple[float, ...]
+    den: tuple[float, ...]
+
+    @classmethod
+    def of(cls, num: Any, den: Any) -> TfCoeffs:
+        n = tuple(float(v) for v in np.atleast_1d(np.asarray(num, dtype=float)))
+        d = tuple(float(v) for v in np.atleast_1d(np.asarray(den, dtype=float)))
+        if not d or d[0] == 0.0:
+            raise DesignError(f"denominator {d} must have a non-zero leading coefficient")
+        if not all(math.isfinite(v) for v in n + d):
+            raise DesignError("transfer function coefficients must be finite")
+        return cls(n, d)
+
+    def dcgain(self) -> float:
+        den = sum(self.den)
+        return math.inf if abs(den) < 1e-15 else float(sum(self.num) / den)
+
+    def freqresp(self, omega_rad: NDArray[np.float64]) -> NDArray[np.complex128]:
+        """Frequency response at normalised frequencies ω (rad/sample)."""
+        zinv = np.exp(-1j * np.asarray(omega_rad))
+        num = np.polyval(self.num[::-1], zinv)
+        den = np.polyval(self.den[::-1], zinv)
+        return np.asarray(num / den, dtype=np.complex128)
+
+    def to_json(self) -> dict[str, list[float]]:
+        return {"num": list(self.num), "den": list(self.den)}
+
+
+@dataclass(frozen=True)
+class DobDesign:
+    """P̂, M and Q of one actuation mode, sample time ``dt_s`` (s)."""
+
+    mode: Mode
+    dt_s: float
+    p_hat: TfCoeffs
+    q: TfCoeffs
+    m: TfCoeffs
+    source: str
+    notes: tuple[str, ...] = field(default=())
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "mode": self.mode,
+            "sample_time_s": self.dt_s,
+            "source": self.source,
+            "P_hat": self.p_hat.to_json(),
+            "Q": self.q.to_json(),
+            "M": self.m.to_json(),
+            "notes": list(self.notes),
+        }
+
+
+def inverse_with_q(p_hat: TfCoeffs, q: TfCoeffs, dt_s: float = 0.01) -> tuple[TfCoeffs, list[str]]:
+    """M = Q·P̂⁻¹ (eq. 8), causal and stable, via :func:`companion.control.dob.stable_inverse`
+    (zeros outside the unit circle reflected to 1/z̄ with P̂(1) kept). Returns M and the list of
+    what was done. Q must already have P̂'s relative degree (it is not extended here)."""
+    inv = stable_inverse(
+        DiscreteTF.from_z_inverse(list(p_hat.num), list(p_hat.den), dt_s),
+        DiscreteTF.from_z_inverse(list(q.num), list(q.den), dt_s),
+    )
+    if not np.allclose(inv.q.num, DiscreteTF.from_z_inverse(list(q.num), list(q.den), dt_s).num):
+        raise DesignError("Q's relative degree is below P̂'s; give a Q with enough relative degree")
+    return TfCoeffs.of(inv.m.num, inv.m.den), list(inv.actions)
+
+
+def _zoh(num_s: list[float], den_s: list[float], dt_s: float) -> TfCoeffs:
+    numd, dend, _ = signal.cont2discrete((num_s, den_s), dt_s, method="zoh")
+    n = np.atleast_1d(np.squeeze(numd))
+    d = np.atleast_1d(np.squeeze(dend))
+    # cont2discrete returns powers of z (highest first); with equal lengths that is the same
+    # coefficient list in powers of z^-1.
+    n = np.concatenate([np.zeros(len(d) - len(n)), n])
+    n[np.abs(n) < 1e-14 * max(float(np.max(np.abs(n))), 1e-300)] = 0.0
+    return TfCoeffs.of(n / d[0], d / d[0])
+
+
+def builtin_thrust_design(
+    *,
+    hover_thrust: float,
+    dt_s: float = 0.01,
+    motor_lag_s: float = 0.03,
+    q_cutoff_hz: float = 2.0,
+) -> DobDesign:
+    """Thrust-mode default: P̂ = (g/T_h)/(s²(τs+1)) and Q = 1/(τ_q s+1)³, both ZOH at ``dt_s``.
+
+    ``hover_thrust`` normalised 0..1 (MPC_THR_HOVER / MOT_THST_HOVER), ``motor_lag_s`` τ in s,
+    ``q_cutoff_hz`` f_q in Hz (τ_q = 1/(2π f_q)).
+
+    >>> d = builtin_thrust_design(hover_thrust=0.5)
+    >>> round(d.q.dcgain(), 6)
+    1.0
+    """
+    if not 0.0 < hover_thrust < 1.0:
+        raise DesignError(f"hover thrust {hover_thrust} outside (0, 1)")
+    k = G_M_S2 / hover_thrust
+    p_hat = _zoh([k], [motor_lag_s, 1.0, 0.0, 0.0], dt_s)
+    tq = 1.0 / (2.0 * math.pi * q_cutoff_hz)
+    q = _zoh([1.0], [tq**3, 3 * tq**2, 3 * tq, 1.0], dt_s)
+    m, notes = inverse_with_q(p_hat, q, dt_s)
+    notes = [
+        f"P̂ = {k:.4g}/(s²({motor_lag_s:g}s+1)) ZOH at {dt_s:g} s (hover thrust {hover_thrust:.3f})",
+        f"Q = 1/(τs+1)³, f_c = {q_cutoff_hz:g} Hz, ZOH",
+        *notes,
+    ]
+    return DobDesign("thrust", dt_s, p_hat, q, m, "builtin-thrust", tuple(notes))
+
+
+def builtin_position_design(*, dt_s: float = 0.01) -> DobDesign:
+    """Position-mode default: the paper's eq. (34) P̂ and Q, M = Q·P̂⁻¹."""
+    if abs(dt_s - 0.01) > 1e-9:
+        raise DesignError("the paper's position-mode design is for Ts = 0.01 s")
+    p_hat = TfCoeffs.of(*_PAPER_P_HAT)
+    q = TfCoeffs.of(*_PAPER_Q)
+    m, notes = inverse_with_q(p_hat, q)
+    return DobDesign("position", dt_s, p_hat, q, m, "paper-eq34", ("paper eq. (34)", *notes))
+
+
+def load_design_file(path: Path, mode: Mode) -> DobDesign | None:
+    """The ``mode`` design from a JSON design file, or ``None`` if the file has none for it."""
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"cannot read DOB design file {path}: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"DOB design file {path} is not a JSON object")
+    entry = data.get(mode)
+    if entry is None:
+        return None
+    try:
+        dt_s = float(entry.get("sample_time_s", data.get("sample_time_s", 0.01)))
+        p_hat = TfCoeffs.of(entry["P_hat"]["num"], entry["P_hat"]["den"])
+        q = TfCoeffs.of(entry["Q"]["num"], entry["Q"]["den"])
+        if "M" in entry:
+            m = TfCoeffs.of(entry["M"]["num"], entry["M"]["den"])
+            notes: list[str] = ["M from file"]
+        else:
+            m, notes = inverse_with_q(p_hat, q, dt_s)
+    except (KeyError, TypeError, ValueError, DesignError) as exc:
+        raise ConfigError(f"DOB design file {path}, mode {mode}: {exc}") from exc
+    return DobDesign(mode, dt_s, p_hat, q, m, f"file:{path}", tuple(notes))
+
+
+def design_for_mode(
+    mode: Mode,
+    *,
+    hover_thrust: float,
+    design_file: Path | None = None,
+    dt_s: float = 0.01,
+    motor_lag_s: float = 0.03,
+    q_cutoff_hz: float = 2.0,
+) -> DobDesign:
+    """The design the daemon uses: from ``design_file`` if it has ``mode``, else built in."""
+    if design_file is not None:
+        loaded = load_design_file(design_file, mode)
+        if loaded is not None:
+            return loaded
+    if mode == "position":
+        return builtin_position_design(dt_s=dt_s)
+    return builtin_thrust_design(
+        hover_thrust=hover_thrust, dt_s=dt_s, motor_lag_s=motor_lag_s, q_cutoff_hz=q_cutoff_hz
+    )

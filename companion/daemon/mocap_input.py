@@ -1,0 +1,193 @@
+"""Mocap input: zenoh subscription to ``vicon/<subject>/pose`` handed to asyncio.
+
+zenoh runs subscriber callbacks on its own threads. The callback decodes and validates the
+record there (so the event loop only ever sees ready :class:`~companion.pose.Pose` objects)
+and hands each good pose to the loop with ``loop.call_soon_threadsafe``, which is cheap.
+Malformed poses are counted per reason and ignored:
+
+=================  =========================================================
+reason             meaning
+=================  =========================================================
+``size``           record length is not :data:`~companion.pose.POSE_RECORD_SIZE_B`
+``magic``          the magic is not ``b"CPOS"``
+``version``        unsupported schema version
+``non_finite``     NaN or infinity in a position or quaternion field
+``quaternion``     quaternion not of unit norm
+``not_valid``      the publisher flagged the frame invalid (tracking lost)
+``backwards``      capture timestamp earlier than the last accepted pose
+``duplicate``      same sequence number or timestamp as the last accepted pose
+=================  =========================================================
+
+The consumer (the control loop) is event-driven: :meth:`MocapInput.wait_pose` returns the
+newest pose not yet taken; if the consumer falls behind, older poses are superseded and
+counted as ``superseded``. :meth:`MocapInput.age_s` is the stale-mocap failsafe's input.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Any
+
+import zenoh
+
+from companion.pose import (
+    POSE_FLAG_VALID,
+    POSE_MAGIC,
+    POSE_RECORD_SIZE_B,
+    POSE_SCHEMA_VERSION,
+    MalformedPoseError,
+    Pose,
+    decode_pose,
+)
+
+__all__ = ["MALFORMED_REASONS", "MocapInput", "ReceivedPose"]
+
+log = logging.getLogger(__name__)
+
+MALFORMED_REASONS = (
+    "size",
+    "magic",
+    "version",
+    "non_finite",
+    "quaternion",
+    "not_valid",
+    "backwards",
+    "duplicate",
+)
+
+
+@dataclass(frozen=True, slots=True)
+class ReceivedPose:
+    """A validated pose and the monotonic time (s) at which the zenoh callback got it."""
+
+    pose: Pose
+    t_rx_s: float
+
+
+def classify(payload: bytes) -> tuple[Pose | None, str | None]:
+    """Decode ``payload``; return ``(pose, None)`` or ``(None, reason)``."""
+    if len(payload) != POSE_RECORD_SIZE_B:
+        return None, "size"
+    if payload[:4] != POSE_MAGIC:
+        return None, "magic"
+    if int.from_bytes(payload[4:6], "little") != POSE_SCHEMA_VERSION:
+        return None, "version"
+    try:
+        pose = decode_pose(payload)
+    except MalformedPoseError as exc:
+        return None, "non_finite" if "non-finite" in str(exc) else "quaternion"
+    if not pose.flags & POSE_FLAG_VALID:
+        return None, "not_valid"
+    return pose, None
+
+
+class MocapInput:
+    """Async context manager: subscribes to ``key`` on ``session`` for its lifetime."""
+
+    def __init__(self, *, session: zenoh.Session, key: str) -> None:
+        self._session = session
+        self.key = key
+        self._lock = threading.Lock()
+        self._last_seq: int | None = None
+        self._last_t_us: int | None = None
+        self._malformed: Counter[str] = Counter()
+        self._accepted = 0
+        self._superseded = 0
+        self._latest: ReceivedPose | None = None
+        self._pending: ReceivedPose | None = None
+        self._event: asyncio.Event | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._subscriber: Any = None
+        self._closed = False
+
+    async def __aenter__(self) -> MocapInput:
+        self._loop = asyncio.get_running_loop()
+        self._event = asyncio.Event()
+        self._subscriber = self._session.declare_subscriber(self.key, self._on_sample)
+        log.info("mocap input subscribed to %s", self.key)
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self._closed = True
+        if self._subscriber is not None:
+            try:
+                self._subscriber.undeclare()
+            except Exception:  # the session may already be closed
+                log.debug("undeclaring the mocap subscriber failed", exc_info=True)
+            self._subscriber = None
+
+    # ------------------------------------------------------------ zenoh thread
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        t_rx_s = time.monotonic()
+        pose, reason = classify(sample.payload.to_bytes())
+        with self._lock:
+            if pose is not None:
+                if pose.seq == self._last_seq or pose.t_us == self._last_t_us:
+                    reason = "duplicate"
+                elif self._last_t_us is not None and pose.t_us < self._last_t_us:
+                    reason = "backwards"
+            if reason is not None:
+                self._malformed[reason] += 1
+                return
+            assert pose is not None
+            self._last_seq, self._last_t_us = pose.seq, pose.t_us
+            self._accepted += 1
+        loop = self._loop
+        if loop is not None and not self._closed:
+            with contextlib.suppress(RuntimeError):  # loop closed during shutdown
+                loop.call_soon_threadsafe(self._deliver, ReceivedPose(pose, t_rx_s))
+
+    # ------------------------------------------------------------ event loop
+    def _deliver(self, rp: ReceivedPose) -> None:
+        if self._pending is not None:
+            self._superseded += 1
+        self._pending = rp
+        self._latest = rp
+        assert self._event is not None
+        self._event.set()
+
+    async def wait_pose(self, timeout_s: float | None = None) -> ReceivedPose | None:
+        """The newest pose not yet taken; ``None`` if none arrives within ``timeout_s``."""
+        assert self._event is not None, "use MocapInput as an async context manager"
+        if self._pending is None:
+            self._event.clear()
+            try:
+                async with asyncio.timeout(timeout_s):
+                    await self._event.wait()
+            except TimeoutError:
+                return None
+        rp, self._pending = self._pending, None
+        return rp
+
+    @property
+    def latest(self) -> ReceivedPose | None:
+        return self._latest
+
+    def age_s(self, now_s: float | None = None) -> float:
+        """Seconds since the last good pose arrived (``inf`` before the first)."""
+        if self._latest is None:
+            return float("inf")
+        return (time.monotonic() if now_s is None else now_s) - self._latest.t_rx_s
+
+    def stats(self) -> dict[str, Any]:
+        with self._lock:
+            malformed = {r: self._malformed.get(r, 0) for r in MALFORMED_REASONS}
+            accepted = self._accepted
+        return {
+            "accepted": accepted,
+            "malformed": malformed,
+            "malformed_total": sum(malformed.values()),
+            "superseded": self._superseded,
+        }

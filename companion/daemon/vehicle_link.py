@@ -1,0 +1,410 @@
+"""The MAVLink link to the autopilot, through MAVSDK 4.1's asyncio API.
+
+:class:`VehicleLink` is an async context manager: it connects as a companion computer, waits
+for the autopilot, detects its flavour (PX4 or ArduPilot), reads the hover thrust parameter and
+runs a supervisor task with a TaskGroup of named loops (one per telemetry subscription plus the
+link monitor) that keep :attr:`VehicleLink.state` current.
+
+Hot path: MAVSDK's asyncio wrappers run every call in an executor thread (≈ 70 µs per
+``await offboard.set_attitude``); the underlying ctypes call only stores and sends the setpoint
+and returns in ≈ 3 µs, so :meth:`send_attitude`, :meth:`send_position_ned` and
+:meth:`send_vision` call it directly on the event loop. Everything that waits for an ack
+(arm, takeoff, offboard start/stop, the release) goes through the asyncio API.
+
+Payload release goes through ``mavlink_direct.send_command`` with a raw COMMAND_LONG
+(DO_GRIPPER, DO_SET_ACTUATOR or DO_SET_SERVO), never the Gripper plugin (4.1 mishandles the
+IN_PROGRESS ack).
+
+Lost link: MAVSDK reports a system disconnected after 3 s without heartbeats. The link monitor
+then clears :attr:`VehicleLink.link_up` (the daemon stops commanding) and re-adds the
+connection with capped, jittered exponential backoff until the system is back; the daemon
+decides whether to resume offboard (``failsafe.resume_offboard_after_reconnect``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import random
+import time
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass
+from types import TracebackType
+from typing import Any
+
+from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk, System
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkMessage
+from mavsdk.asyncio.plugins.mocap import (
+    AngleBody,
+    Covariance,
+    MocapAsync,
+    PositionBody,
+    VisionPositionEstimate,
+)
+from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync, PositionNedYaw
+from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+from companion.daemon.config import CompanionConfig
+from companion.errors import VehicleLinkError
+from companion.pose import Pose
+
+__all__ = ["VehicleLink", "VehicleState", "backoff_delays", "pose_to_ned"]
+
+log = logging.getLogger(__name__)
+
+MAV_CMD_DO_SET_SERVO = 183
+MAV_CMD_DO_SET_ACTUATOR = 187
+MAV_CMD_DO_GRIPPER = 211
+GRIPPER_ACTION_RELEASE = 0
+MAV_RESULT_ACCEPTED = 0
+GUID_OPTIONS_THRUST = 8  # ArduPilot GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust is thrust
+
+
+@dataclass(slots=True)
+class VehicleState:
+    """Latest telemetry (NED, metres, degrees) and link status; ``t_s`` monotonic."""
+
+    t_s: float = 0.0
+    connected: bool = False
+    armed: bool = False
+    flight_mode: str = "UNKNOWN"
+    landed_state: str = "UNKNOWN"
+    x_ned_m: float = math.nan
+    y_ned_m: float = math.nan
+    z_ned_m: float = math.nan
+    vz_ned_m_s: float = math.nan
+    roll_deg: float = math.nan
+    pitch_deg: float = math.nan
+    yaw_deg: float = math.nan
+
+    def to_log(self) -> dict[str, Any]:
+        d = asdict(self)
+        d.pop("connected")
+        return d
+
+
+def backoff_delays(
+    initial_s: float, max_s: float, jitter: float, rng: random.Random | None = None
+) -> Iterator[float]:
+    """Capped exponential backoff with multiplicative jitter in ``[1 − jitter, 1 + jitter]``.
+
+    >>> d = backoff_delays(0.5, 4.0, 0.0)
+    >>> [next(d) for _ in range(5)]
+    [0.5, 1.0, 2.0, 4.0, 4.0]
+    """
+    r = rng or random.Random()
+    delay = initial_s
+    while True:
+        yield min(max_s, delay) * (1.0 + jitter * (2.0 * r.random() - 1.0))
+        delay = min(max_s, delay * 2.0)
+
+
+def pose_to_ned(pose: Pose) -> tuple[float, float, float, float, float, float]:
+    """Mocap pose (x fwd, y left, z up; FLU body) → NED position (m) and FRD Euler angles (rad).
+
+    A rotation by π about x maps both frames, so x stays, y and z flip, and roll stays while
+    pitch and yaw flip sign.
+    """
+    w, x, y, z = pose.qw, pose.qx, pose.qy, pose.qz
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return pose.x_m, -pose.y_m, -pose.z_m, roll, -pitch, -yaw
+
+
+class VehicleLink:
+    """Async context manager owning the MAVSDK instance and the telemetry loops."""
+
+    def __init__(self, *, config: CompanionConfig) -> None:
+        self._cfg = config
+        self.state = VehicleState()
+        self.autopilot = "unknown"
+        self.hover_thrust = config.vehicle.fallback_hover_thrust
+        self.hover_thrust_source = "config"
+        self.link_up = False
+        self.reconnects = 0
+        self.setpoints_sent = 0
+        self.setpoints_skipped = 0
+        self.vision_sent = 0
+        self.link_changed = asyncio.Event()
+        self._mavsdk: Mavsdk | None = None
+        self._handle: Any = None
+        self._system: System | None = None
+        self._sysid = 1
+        self._supervisor: asyncio.Task[None] | None = None
+        self._sp_att: Any = None
+        self._sp_pos: Any = None
+        self._mocap_sync: Any = None
+        self._cov_nan = Covariance([math.nan])
+
+    # ------------------------------------------------------------------ lifecycle
+    async def __aenter__(self) -> VehicleLink:
+        vc = self._cfg.vehicle
+        conf = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        self._mavsdk = Mavsdk(conf)
+        try:
+            self._handle = await self._mavsdk.add_any_connection(vc.mavlink_url)
+            system = await self._mavsdk.first_autopilot(timeout_s=vc.connect_timeout_s)
+            if system is None:
+                raise VehicleLinkError(
+                    f"no autopilot on {vc.mavlink_url} within {vc.connect_timeout_s:g} s"
+                )
+            self._system = system
+            self._sysid = int(await system.get_system_id())
+            self.telemetry = TelemetryAsync(system)
+            self.action = ActionAsync(system)
+            self.offboard = OffboardAsync(system)
+            self.mocap = MocapAsync(system)
+            self.param = ParamAsync(system)
+            self.direct = MavlinkDirectAsync(system)
+            # The synchronous ctypes plugins behind the asyncio wrappers: non-blocking sends.
+            self._offboard_sync = self.offboard._plugin
+            self._mocap_sync = self.mocap._plugin
+            self.link_up = self.state.connected = True
+            await self._detect_autopilot(system)
+            await self._read_hover_thrust()
+            if self._cfg.control.mode == "thrust" and self.autopilot == "ardupilot":
+                await self._enable_ardupilot_thrust()
+        except BaseException:
+            self._mavsdk.destroy()
+            raise
+        self._supervisor = asyncio.create_task(self._supervise(), name="vehicle_link")
+        log.info(
+            "connected to %s autopilot (system %d) on %s, hover thrust %.3f (%s)",
+            self.autopilot,
+            self._sysid,
+            vc.mavlink_url,
+            self.hover_thrust,
+            self.hover_thrust_source,
+        )
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if self._supervisor is not None:
+            self._supervisor.cancel()
+            try:
+                await self._supervisor
+            except asyncio.CancelledError:
+                pass
+            except Exception:
+                log.exception("vehicle link supervisor failed")
+        if self._mavsdk is not None:
+            self._mavsdk.destroy()
+
+    async def _detect_autopilot(self, system: System) -> None:
+        forced = self._cfg.vehicle.autopilot
+        if forced != "auto":
+            self.autopilot = forced
+            return
+        for _ in range(20):
+            kind = await system.autopilot_type()
+            if kind == Autopilot.PX4:
+                self.autopilot = "px4"
+                return
+            if kind == Autopilot.ARDUPILOT:
+                self.autopilot = "ardupilot"
+                return
+            await asyncio.sleep(0.1)
+        log.warning("autopilot type unknown; assuming PX4")
+        self.autopilot = "px4"
+
+    async def _read_hover_thrust(self) -> None:
+        name = "MPC_THR_HOVER" if self.autopilot == "px4" else "MOT_THST_HOVER"
+        try:
+            async with asyncio.timeout(5.0):
+                value = float(await self.param.get_param_float(name))
+        except Exception as exc:
+            log.warning("cannot read %s (%s); using hover thrust %.3f", name, exc, self.hover_thrust)
+            return
+        if 0.0 < value < 1.0:
+            self.hover_thrust = value
+            self.hover_thrust_source = name
+        else:
+            log.warning("%s = %r is not a hover thrust; using %.3f", name, value, self.hover_thrust)
+
+    async def _enable_ardupilot_thrust(self) -> None:
+        try:
+            opts = int(await self.param.get_param_int("GUID_OPTIONS"))
+            if not opts & GUID_OPTIONS_THRUST:
+                await self.param.set_param_int("GUID_OPTIONS", opts | GUID_OPTIONS_THRUST)
+        except Exception as exc:
+            raise VehicleLinkError(f"cannot set ArduPilot GUID_OPTIONS for thrust: {exc}") from exc
+
+    # ------------------------------------------------------------------ loops
+    async def _supervise(self) -> None:
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(self._armed_loop(), name="armed_loop")
+            tg.create_task(self._flight_mode_loop(), name="flight_mode_loop")
+            tg.create_task(self._landed_loop(), name="landed_state_loop")
+            tg.create_task(self._attitude_loop(), name="attitude_loop")
+            tg.create_task(self._position_loop(), name="position_loop")
+            tg.create_task(self._link_loop(), name="link_loop")
+
+    async def _armed_loop(self) -> None:
+        async for armed in self.telemetry.subscribe_armed():
+            self.state.armed = bool(armed)
+
+    async def _flight_mode_loop(self) -> None:
+        async for mode in self.telemetry.subscribe_flight_mode():
+            if mode.name != self.state.flight_mode:
+                log.info("flight mode %s -> %s", self.state.flight_mode, mode.name)
+            self.state.flight_mode = mode.name
+
+    async def _landed_loop(self) -> None:
+        async for ls in self.telemetry.subscribe_landed_state():
+            self.state.landed_state = ls.name
+
+    async def _attitude_loop(self) -> None:
+        async for e in self.telemetry.subscribe_attitude_euler():
+            self.state.roll_deg, self.state.pitch_deg = e.roll_deg, e.pitch_deg
+            self.state.yaw_deg = e.yaw_deg
+
+    async def _position_loop(self) -> None:
+        async for pv in self.telemetry.subscribe_position_velocity_ned():
+            s = self.state
+            s.t_s = time.monotonic()
+            s.x_ned_m, s.y_ned_m = pv.position.north_m, pv.position.east_m
+            s.z_ned_m, s.vz_ned_m_s = pv.position.down_m, pv.velocity.down_m_s
+
+    async def _link_loop(self) -> None:
+        assert self._system is not None
+        fs = self._cfg.failsafe
+        async for connected in self._system.is_connected_state():
+            if connected or not self.link_up:
+                continue
+            self.link_up = self.state.connected = False
+            self.link_changed.set()
+            log.warning("MAVLink link lost; commanding stopped, reconnecting")
+            for delay in backoff_delays(fs.reconnect_initial_s, fs.reconnect_max_s, fs.reconnect_jitter):
+                await asyncio.sleep(delay)
+                if await self._system.is_connected():
+                    break
+                await self._readd_connection()
+            self.reconnects += 1
+            self.link_up = self.state.connected = True
+            self.link_changed.set()
+            log.warning("MAVLink link back (reconnect %d)", self.reconnects)
+
+    async def _readd_connection(self) -> None:
+        assert self._mavsdk is not None
+        url = self._cfg.vehicle.mavlink_url
+        if url.startswith("udpin://"):
+            return  # a UDP listener needs no reconnect: the autopilot's packets come back
+        try:
+            if self._handle is not None:
+                await self._mavsdk.remove_connection(self._handle)
+            self._handle = await self._mavsdk.add_any_connection(url)
+        except Exception as exc:
+            self._handle = None
+            log.info("re-adding %s failed: %s", url, exc)
+
+    # ------------------------------------------------------------------ hot path (sync)
+    def send_attitude(self, *, roll_deg: float, pitch_deg: float, yaw_deg: float, thrust: float) -> bool:
+        """Queue a SET_ATTITUDE_TARGET (non-blocking); False if the link is down."""
+        if not self.link_up:
+            self.setpoints_skipped += 1
+            return False
+        self._offboard_sync.set_attitude(Attitude(roll_deg, pitch_deg, yaw_deg, thrust))
+        self.setpoints_sent += 1
+        return True
+
+    def send_position_ned(self, *, north_m: float, east_m: float, down_m: float, yaw_deg: float) -> bool:
+        """Queue a SET_POSITION_TARGET_LOCAL_NED (non-blocking); False if the link is down."""
+        if not self.link_up:
+            self.setpoints_skipped += 1
+            return False
+        self._offboard_sync.set_position_ned(PositionNedYaw(north_m, east_m, down_m, yaw_deg))
+        self.setpoints_sent += 1
+        return True
+
+    def send_vision(self, pose: Pose) -> None:
+        """Forward a mocap pose as VISION_POSITION_ESTIMATE (NED, covariance unknown)."""
+        if not self.link_up:
+            return
+        n, e, d, roll, pitch, yaw = pose_to_ned(pose)
+        est = VisionPositionEstimate(
+            pose.t_us, PositionBody(n, e, d), AngleBody(roll, pitch, yaw), self._cov_nan
+        )
+        try:
+            self._mocap_sync.set_vision_position_estimate(est)
+            self.vision_sent += 1
+        except Exception as exc:  # a failed forward must never stop the control loop
+            log.debug("vision forward failed: %s", exc)
+
+    # ------------------------------------------------------------------ commands (acked)
+    async def arm(self) -> None:
+        await self.action.arm()
+
+    async def takeoff(self, alt_m: float) -> None:
+        await self.action.set_takeoff_altitude(float(alt_m))
+        await self.action.takeoff()
+
+    async def start_offboard(self) -> None:
+        """Enter offboard (GUIDED on ArduPilot); a setpoint must already be streaming."""
+        await self.offboard.start()
+
+    async def stop_offboard_hold(self) -> None:
+        """Hand control back to the autopilot: offboard stop, then hold (loiter)."""
+        try:
+            await self.offboard.stop()
+        finally:
+            try:
+                await self.action.hold()
+            except Exception as exc:
+                log.warning("hold after offboard stop failed: %s", exc)
+
+    async def land(self) -> None:
+        await self.action.land()
+
+    def _release_fields(self) -> dict[str, Any]:
+        rc = self._cfg.payload.release
+        params = [0.0] * 7
+        if rc.method == "gripper":
+            command = MAV_CMD_DO_GRIPPER
+            params[0], params[1] = float(rc.gripper_instance), float(GRIPPER_ACTION_RELEASE)
+        elif rc.method == "actuator":
+            command = MAV_CMD_DO_SET_ACTUATOR
+            params = [math.nan] * 6 + [0.0]
+            params[rc.actuator_index - 1] = rc.actuator_value
+        else:
+            command = MAV_CMD_DO_SET_SERVO
+            params[0], params[1] = float(rc.servo_instance), float(rc.servo_pwm)
+        fields: dict[str, Any] = {
+            "target_system": self._sysid,
+            "target_component": 1,
+            "command": command,
+            "confirmation": 0,
+        }
+        for i, p in enumerate(params):
+            fields[f"param{i + 1}"] = p
+        return fields
+
+    def release_command(self) -> MavlinkMessage:
+        """The COMMAND_LONG that releases the payload (per ``payload.release``)."""
+        return MavlinkMessage(
+            message_name="COMMAND_LONG",
+            system_id=0,
+            component_id=0,
+            target_system_id=self._sysid,
+            target_component_id=1,
+            fields_json=json.dumps(self._release_fields()),
+        )
+
+    async def send_release(self, command: MavlinkMessage) -> dict[str, Any]:
+        """Send the release and wait for the final COMMAND_ACK; returns the ack fields."""
+        async with asyncio.timeout(self._cfg.payload.release.ack_timeout_s + 2.0):
+            ack = await self.direct.send_command(command)
+        try:
+            fields: dict[str, Any] = json.loads(ack.fields_json) if ack.fields_json else {}
+        except ValueError:
+            fields = {"raw": ack.fields_json}
+        return fields

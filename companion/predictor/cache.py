@@ -1,0 +1,232 @@
+"""On-disk cache of per-mass learning signals.
+
+One entry per quantised mass (default resolution 1 g): ``m00095g.npz`` holding the arrays of
+a :class:`LearningSignal` plus the design hash, and a sidecar ``m00095g.json`` with the SHA-256
+of the ``.npz`` bytes and the design hash. The design hash (:func:`design_hash`) covers
+everything that determines a signal: P̂, C, M, Q coefficients, the learning-filter method and
+its parameters, the predictor weights hash and the sample time.
+
+Lookup outcomes (:class:`CacheStatus`): ``hit``; ``miss`` (no entry); ``stale`` (the entry was
+made for another design hash); ``corrupt`` (sidecar missing or unreadable, checksum mismatch,
+truncated or unreadable ``.npz``, missing arrays, hash inside the ``.npz`` disagreeing with the
+sidecar). Stale and corrupt entries are logged, deleted and never returned; the caller rebuilds.
+
+Writes are atomic: temp file in the same directory, ``fsync``, ``os.replace``, then the same for
+the sidecar (written last, so a crash in between leaves a checksum mismatch, i.e. ``corrupt``),
+then an ``fsync`` of the directory.
+
+Location (:func:`default_cache_dir`): ``$STATE_DIRECTORY`` (systemd ``StateDirectory=``, first
+entry) if set, else ``$XDG_CACHE_HOME/companion``, else ``~/.cache/companion``; a
+``learning_signals`` sub-directory of that. Any directory can be passed instead.
+"""
+
+from __future__ import annotations
+
+import enum
+import hashlib
+import io
+import json
+import logging
+import os
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = [
+    "CacheStatus",
+    "LearningSignal",
+    "SignalCache",
+    "default_cache_dir",
+    "design_hash",
+]
+
+_LOG = logging.getLogger(__name__)
+FloatArray = npt.NDArray[np.float64]
+_ARRAYS = ("d_l", "e_p", "e_a_pred", "d_p")
+
+
+@dataclass(frozen=True, slots=True)
+class LearningSignal:
+    """The per-mass signals of Algorithm 1, k = 0 at the drop command, sample time ``dt_s``.
+
+    d_l: learning signal (DOB-channel units). e_p: simulated tracking error, m.
+    e_a_pred: predicted actual tracking error ``T{e_p}``, m. d_p: predicted disturbance.
+    key: the design hash the signal was made for. mass_kg: the quantised mass, kg.
+    """
+
+    mass_kg: float
+    d_l: FloatArray
+    e_p: FloatArray
+    e_a_pred: FloatArray
+    d_p: FloatArray
+    key: str
+    dt_s: float = 0.01
+
+
+class CacheStatus(enum.Enum):
+    """Outcome of a cache lookup."""
+
+    HIT = "hit"
+    MISS = "miss"
+    STALE = "stale"
+    CORRUPT = "corrupt"
+
+
+def default_cache_dir(env: Mapping[str, str] | None = None) -> Path:
+    """``$STATE_DIRECTORY`` → ``$XDG_CACHE_HOME/companion`` → ``~/.cache/companion``."""
+    env = os.environ if env is None else env
+    state = env.get("STATE_DIRECTORY", "").split(":")[0]
+    if state:
+        return Path(state) / "learning_signals"
+    xdg = env.get("XDG_CACHE_HOME", "")
+    base = Path(xdg) if xdg else Path(env.get("HOME", str(Path.home()))) / ".cache"
+    return base / "companion" / "learning_signals"
+
+
+def _canonical(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return {"shape": list(value.shape), "data": [repr(float(v)) for v in value.ravel()]}
+    if isinstance(value, float | np.floating):
+        return repr(float(value))
+    if isinstance(value, Mapping):
+        return {str(k): _canonical(v) for k, v in sorted(value.items(), key=lambda kv: str(kv[0]))}
+    if isinstance(value, list | tuple):
+        return [_canonical(v) for v in value]
+    if isinstance(value, int | str | bool) or value is None:
+        return value
+    raise TypeError(f"design_hash: cannot hash a {type(value).__name__}")
+
+
+def design_hash(parts: Mapping[str, Any]) -> str:
+    """SHA-256 (hex) of a canonical JSON form of ``parts`` (floats by ``repr``, exact).
+
+    >>> design_hash({"dt_s": 0.01, "Q": {"num": [0.0, 0.4425]}}) == design_hash(
+    ...     {"Q": {"num": [0.0, 0.4425]}, "dt_s": 0.01})
+    True
+    """
+    blob = json.dumps(_canonical(parts), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+class SignalCache:
+    """Per-mass learning-signal store.
+
+    directory: where entries live (default :func:`default_cache_dir`); created on first write.
+    mass_resolution_kg: float in (0, inf), kg — masses are rounded to this grid (default 1 g).
+    """
+
+    def __init__(self, directory: Path | None = None, *, mass_resolution_kg: float = 0.001):
+        if mass_resolution_kg <= 0:
+            raise ValueError("mass_resolution_kg must be positive")
+        self.directory = Path(directory) if directory is not None else default_cache_dir()
+        self.mass_resolution_kg = mass_resolution_kg
+
+    def quantise(self, mass_kg: float) -> float:
+        """The cache's grid mass for ``mass_kg``, kg."""
+        return round(mass_kg / self.mass_resolution_kg) * self.mass_resolution_kg
+
+    def _stem(self, mass_kg: float) -> str:
+        steps = round(mass_kg / self.mass_resolution_kg)
+        res_ug = round(self.mass_resolution_kg * 1e6)
+        return f"m{steps:06d}x{res_ug}ug"
+
+    def paths(self, mass_kg: float) -> tuple[Path, Path]:
+        """(entry .npz, sidecar .json) for ``mass_kg``."""
+        stem = self._stem(mass_kg)
+        return self.directory / f"{stem}.npz", self.directory / f"{stem}.json"
+
+    def _discard(self, mass_kg: float) -> None:
+        for p in self.paths(mass_kg):
+            p.unlink(missing_ok=True)
+
+    def lookup(self, mass_kg: float, key: str) -> tuple[CacheStatus, LearningSignal | None]:
+        """Find the entry for ``mass_kg`` made for design hash ``key``."""
+        npz_path, side_path = self.paths(mass_kg)
+        if not npz_path.exists() and not side_path.exists():
+            return CacheStatus.MISS, None
+        try:
+            side = json.loads(side_path.read_text())
+            blob = npz_path.read_bytes()
+            if hashlib.sha256(blob).hexdigest() != side["sha256"]:
+                raise ValueError("checksum mismatch")
+            if side["key"] != key:
+                _LOG.warning(
+                    "stale learning-signal entry %s (design %s…, wanted %s…); rebuilding",
+                    npz_path,
+                    str(side["key"])[:12],
+                    key[:12],
+                )
+                self._discard(mass_kg)
+                return CacheStatus.STALE, None
+            with np.load(io.BytesIO(blob), allow_pickle=False) as data:
+                if str(data["key"]) != key:
+                    raise ValueError("design hash inside the entry disagrees with the sidecar")
+                arrays = {k: np.asarray(data[k], dtype=np.float64) for k in _ARRAYS}
+                signal = LearningSignal(
+                    mass_kg=float(data["mass_kg"]),
+                    key=key,
+                    dt_s=float(data["dt_s"]),
+                    **arrays,
+                )
+        except (OSError, ValueError, KeyError, TypeError, EOFError) as exc:
+            _LOG.warning("corrupt learning-signal entry %s (%s); rebuilding", npz_path, exc)
+            self._discard(mass_kg)
+            return CacheStatus.CORRUPT, None
+        return CacheStatus.HIT, signal
+
+    def get(self, mass_kg: float, key: str) -> LearningSignal | None:
+        """The cached signal, or ``None`` on miss/stale/corrupt."""
+        return self.lookup(mass_kg, key)[1]
+
+    def put(self, signal: LearningSignal) -> Path:
+        """Store ``signal`` atomically under its mass; return the entry path."""
+        self.directory.mkdir(parents=True, exist_ok=True)
+        npz_path, side_path = self.paths(signal.mass_kg)
+        buf = io.BytesIO()
+        np.savez(
+            buf,
+            key=np.array(signal.key),
+            mass_kg=np.array(signal.mass_kg),
+            dt_s=np.array(signal.dt_s),
+            **{k: np.asarray(getattr(signal, k), dtype=np.float64) for k in _ARRAYS},
+        )
+        blob = buf.getvalue()
+        _atomic_write(npz_path, blob)
+        side = {
+            "sha256": hashlib.sha256(blob).hexdigest(),
+            "key": signal.key,
+            "mass_kg": signal.mass_kg,
+            "format": 1,
+        }
+        _atomic_write(side_path, (json.dumps(side, sort_keys=True) + "\n").encode())
+        _fsync_dir(self.directory)
+        return npz_path

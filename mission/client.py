@@ -1,0 +1,279 @@
+"""Mission API client: ``takeoff``, ``goto``, ``drop``, ``land``, ``status`` (async + sync twins).
+
+Each call opens a zenoh client session to the daemon (``connect``, loopback by default),
+sends one query to ``companion/<vehicle>/<cmd>`` and waits up to ``timeout_s`` seconds for the
+reply, which is sent when the command has finished. A refusal is *returned* (``accepted`` is
+false, ``code`` says why); only a missing reply raises (:class:`MissionTimeoutError`,
+:class:`MissionUnreachableError`).
+
+Arguments are sent as given: a ``mass_kg`` that is not a number (a string, NaN) reaches the
+daemon and is refused there as ``invalid_mass``, so the check that protects the vehicle is the
+daemon's, not the client's.
+
+With ``token`` (the vehicle's secret, bytes; see :func:`read_token_file`), the request is
+signed by ``companion.daemon.auth.sign_request(body, token)`` before it is sent.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import time
+import uuid
+from pathlib import Path
+from typing import Any, TypeVar
+
+import zenoh
+from pydantic import ValidationError
+
+from companion.errors import CompanionError
+from companion.zenoh_session import open_session
+from mission.schema import (
+    API_VERSION,
+    DobSetting,
+    DropReport,
+    Reply,
+    ReplyCode,
+    StatusReply,
+)
+
+__all__ = [
+    "DEFAULT_CONNECT",
+    "DEFAULT_TIMEOUT_S",
+    "DEFAULT_VEHICLE",
+    "MissionError",
+    "MissionTimeoutError",
+    "MissionUnreachableError",
+    "drop",
+    "drop_sync",
+    "goto",
+    "goto_sync",
+    "land",
+    "land_sync",
+    "read_token_file",
+    "request",
+    "status",
+    "status_sync",
+    "takeoff",
+    "takeoff_sync",
+]
+
+#: The daemon's mission-API endpoint (its zenoh listen endpoint).
+DEFAULT_CONNECT = "tcp/127.0.0.1:7448"
+DEFAULT_VEHICLE = "drone1"
+#: Default reply timeout, s (a drop takes the 7.7 s window plus settling).
+DEFAULT_TIMEOUT_S = 30.0
+
+_R = TypeVar("_R", bound=Reply)
+
+
+class MissionError(CompanionError):
+    """The mission client got no usable reply; ``code`` is a client-side ReplyCode."""
+
+    def __init__(self, code: str, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+class MissionTimeoutError(MissionError):
+    """No reply within the timeout (the daemon is there but did not answer in time)."""
+
+
+class MissionUnreachableError(MissionError):
+    """No daemon at the endpoint, or no queryable for the command."""
+
+
+def read_token_file(path: str | os.PathLike[str]) -> bytes:
+    """Read the vehicle token (surrounding whitespace stripped). Never log the result."""
+    token = Path(path).read_bytes().strip()
+    if not token:
+        raise MissionError(ReplyCode.UNAUTHENTICATED, f"token file {path} is empty")
+    return token
+
+
+def _sign(body: dict[str, Any], token: bytes) -> dict[str, Any]:
+    try:
+        from companion.daemon import auth
+    except ImportError as exc:
+        raise MissionError(
+            ReplyCode.UNAUTHENTICATED, "a token was given but companion.daemon.auth is missing"
+        ) from exc
+    sign = getattr(auth, "sign_request", None)
+    if sign is None:
+        raise MissionError(
+            ReplyCode.UNAUTHENTICATED, "companion.daemon.auth has no sign_request()"
+        )
+    signed = sign(body, token)
+    if not isinstance(signed, dict):
+        raise MissionError(ReplyCode.INTERNAL, "sign_request() did not return a dict")
+    return signed
+
+
+def _query_blocking(key: str, payload: bytes, connect: str, timeout_s: float) -> dict[str, Any]:
+    try:
+        session = open_session(connect=[connect], mode="client")
+    except zenoh.ZError as exc:
+        raise MissionUnreachableError(
+            ReplyCode.UNREACHABLE, f"no daemon at {connect}: {exc}"
+        ) from exc
+    try:
+        t0_s = time.monotonic()
+        replies = session.get(
+            key, payload=payload, encoding=zenoh.Encoding.APPLICATION_JSON, timeout=timeout_s
+        )
+        for reply in replies:
+            sample = reply.ok
+            if sample is None:
+                continue  # an error reply (e.g. zenoh's timeout); keep waiting for a sample
+            try:
+                data = json.loads(sample.payload.to_bytes())
+            except ValueError as exc:
+                raise MissionError(ReplyCode.MALFORMED, f"reply is not JSON: {exc}") from exc
+            if not isinstance(data, dict):
+                raise MissionError(ReplyCode.MALFORMED, "reply is not a JSON object")
+            return data
+        elapsed_s = time.monotonic() - t0_s
+    finally:
+        session.close()  # type: ignore[no-untyped-call]  # zenoh stub
+    if elapsed_s >= 0.9 * timeout_s:
+        raise MissionTimeoutError(
+            ReplyCode.TIMEOUT, f"no reply on {key} within {timeout_s:g} s"
+        )
+    raise MissionUnreachableError(ReplyCode.UNREACHABLE, f"no queryable answered on {key}")
+
+
+async def request(
+    cmd: str,
+    args: dict[str, Any],
+    *,
+    vehicle: str = DEFAULT_VEHICLE,
+    connect: str = DEFAULT_CONNECT,
+    timeout_s: float = DEFAULT_TIMEOUT_S,
+    token: bytes | None = None,
+) -> dict[str, Any]:
+    """Send one mission request and return the raw reply dict.
+
+    :param cmd: ``takeoff``, ``drop``, ``goto``, ``land`` or ``status``.
+    :param args: command fields (``{"mass_kg": 0.095}``), sent unchanged.
+    :param timeout_s: reply timeout, s, > 0.
+    :raises MissionTimeoutError: no reply in ``timeout_s``.
+    :raises MissionUnreachableError: no daemon or no queryable.
+    """
+    if not timeout_s > 0:
+        raise ValueError(f"timeout_s must be > 0 s, got {timeout_s}")
+    body: dict[str, Any] = {
+        "v": API_VERSION,
+        "cmd": cmd,
+        **args,
+        "request_id": uuid.uuid4().hex,
+    }
+    if token is not None:
+        body = _sign(body, token)
+    payload = json.dumps(body).encode()  # NaN goes out as NaN, for the daemon to refuse
+    key = f"companion/{vehicle}/{cmd}"
+    return await asyncio.to_thread(_query_blocking, key, payload, connect, timeout_s)
+
+
+async def _typed(
+    cmd: str, model: type[_R], args: dict[str, Any], common: dict[str, Any]
+) -> _R:
+    data = await request(cmd, args, **common)
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise MissionError(ReplyCode.MALFORMED, f"reply does not fit the schema: {exc}") from exc
+
+
+async def takeoff(
+    alt_m: float,
+    *,
+    vehicle: str = DEFAULT_VEHICLE,
+    connect: str = DEFAULT_CONNECT,
+    timeout_s: float = 60.0,
+    token: bytes | None = None,
+) -> Reply:
+    """Take off and hover at ``alt_m`` metres; returns once hovering (or refused)."""
+    common = {"vehicle": vehicle, "connect": connect, "timeout_s": timeout_s, "token": token}
+    return await _typed("takeoff", Reply, {"alt_m": alt_m}, common)
+
+
+async def goto(
+    x_m: float,
+    y_m: float,
+    alt_m: float | None = None,
+    *,
+    vehicle: str = DEFAULT_VEHICLE,
+    connect: str = DEFAULT_CONNECT,
+    timeout_s: float = 60.0,
+    token: bytes | None = None,
+) -> Reply:
+    """Fly to ``(x_m, y_m)`` metres (mocap frame) at ``alt_m``; ``unsupported`` if not offered."""
+    common = {"vehicle": vehicle, "connect": connect, "timeout_s": timeout_s, "token": token}
+    return await _typed("goto", Reply, {"x_m": x_m, "y_m": y_m, "alt_m": alt_m}, common)
+
+
+async def drop(
+    mass_kg: float,
+    *,
+    dob: DobSetting = "hybrid",
+    method: str | None = None,
+    vehicle: str = DEFAULT_VEHICLE,
+    connect: str = DEFAULT_CONNECT,
+    timeout_s: float = DEFAULT_TIMEOUT_S,
+    token: bytes | None = None,
+) -> DropReport:
+    """Release a payload of ``mass_kg`` kilograms; returns the report after the 7.7 s window."""
+    common = {"vehicle": vehicle, "connect": connect, "timeout_s": timeout_s, "token": token}
+    args = {"mass_kg": mass_kg, "dob": dob, "method": method}
+    return await _typed("drop", DropReport, args, common)
+
+
+async def land(
+    *,
+    vehicle: str = DEFAULT_VEHICLE,
+    connect: str = DEFAULT_CONNECT,
+    timeout_s: float = 60.0,
+    token: bytes | None = None,
+) -> Reply:
+    """Land and disarm; returns once landed (or refused)."""
+    common = {"vehicle": vehicle, "connect": connect, "timeout_s": timeout_s, "token": token}
+    return await _typed("land", Reply, {}, common)
+
+
+async def status(
+    *,
+    vehicle: str = DEFAULT_VEHICLE,
+    connect: str = DEFAULT_CONNECT,
+    timeout_s: float = 5.0,
+    token: bytes | None = None,
+) -> StatusReply:
+    """The vehicle and daemon state."""
+    common = {"vehicle": vehicle, "connect": connect, "timeout_s": timeout_s, "token": token}
+    return await _typed("status", StatusReply, {}, common)
+
+
+def takeoff_sync(alt_m: float, **kwargs: Any) -> Reply:
+    """Blocking :func:`takeoff` (not from inside a running event loop)."""
+    return asyncio.run(takeoff(alt_m, **kwargs))
+
+
+def goto_sync(x_m: float, y_m: float, alt_m: float | None = None, **kwargs: Any) -> Reply:
+    """Blocking :func:`goto`."""
+    return asyncio.run(goto(x_m, y_m, alt_m, **kwargs))
+
+
+def drop_sync(mass_kg: float, **kwargs: Any) -> DropReport:
+    """Blocking :func:`drop`."""
+    return asyncio.run(drop(mass_kg, **kwargs))
+
+
+def land_sync(**kwargs: Any) -> Reply:
+    """Blocking :func:`land`."""
+    return asyncio.run(land(**kwargs))
+
+
+def status_sync(**kwargs: Any) -> StatusReply:
+    """Blocking :func:`status`."""
+    return asyncio.run(status(**kwargs))
+

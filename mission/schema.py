@@ -1,0 +1,319 @@
+"""Mission API wire format, version 1: JSON requests and replies over zenoh queries.
+
+Each command is a zenoh queryable ``companion/<vehicle>/<cmd>``, ``cmd`` one of ``takeoff``,
+``drop``, ``land``, ``status`` (and ``goto`` when the daemon offers it). The query payload is
+one UTF-8 JSON object of at most :data:`MAX_REQUEST_BYTES` bytes; the reply payload is one
+JSON object. Requests::
+
+    {"v": 1, "cmd": "takeoff", "alt_m": 1.5, "request_id": "…", "auth": {…}}
+    {"v": 1, "cmd": "drop", "mass_kg": 0.095, "dob": "hybrid", "method": null,
+     "request_id": "…", "auth": {…}}
+    {"v": 1, "cmd": "goto", "x_m": 1.0, "y_m": 0.5, "alt_m": null, "request_id": "…"}
+    {"v": 1, "cmd": "land", "request_id": "…"}
+    {"v": 1, "cmd": "status", "request_id": "…"}
+
+``v`` (required) is the protocol version; ``request_id`` (optional, ≤ 64 chars) is echoed
+back; ``auth`` (optional) is the signature block of ``companion.daemon.auth`` and is checked
+by the daemon for commands that move the vehicle. Unknown fields are refused. Units: ``alt_m``
+metres above the takeoff point (z up), ``x_m``/``y_m`` metres in the mocap world frame,
+``mass_kg`` kilograms. ``dob`` chooses the disturbance observer for this drop (``none``,
+``standard``, ``hybrid``); ``method`` the learning-filter design (``paper``, ``weighted``,
+``lifted``; ``null``: the daemon's default).
+
+Every reply has ``{"v": 1, "cmd": …, "accepted": bool, "completed": bool, "code": str,
+"error": str | null, "request_id": …}``. A reply is sent when the command has finished
+(takeoff: hovering at the altitude; drop: the 7.7 s window recorded; land: landed), so
+``accepted and completed`` means success; ``code`` is ``"ok"`` then and one of
+:class:`ReplyCode` otherwise. A refusal moves nothing. The drop reply (:class:`DropReport`)
+adds ``mass_kg, dob, method, l2_m, max_dev_m, ss_err_m, log`` (metres, kilograms, the flight
+log path) and the status reply (:class:`StatusReply`) the vehicle state.
+
+>>> validate_request("drop", {"v": 1, "cmd": "drop", "mass_kg": 0.095}).dob
+'hybrid'
+>>> validate_request("drop", {"v": 1, "cmd": "drop", "mass_kg": "0.095"})
+Traceback (most recent call last):
+...
+mission.schema.RequestRefusedError: mass_kg: Input should be a valid number
+>>> DropReport.model_validate(refusal(ReplyCode.BUSY, "a drop is in progress")).completed
+False
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from enum import StrEnum
+from typing import Annotated, Any, Literal, cast
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from companion.errors import DropRefusedError
+
+__all__ = [
+    "API_VERSION",
+    "COMMANDS",
+    "MAX_REQUEST_BYTES",
+    "REPLY_MODELS",
+    "REQUEST_MODELS",
+    "DobSetting",
+    "DropReport",
+    "DropRequest",
+    "GotoRequest",
+    "LandRequest",
+    "Reply",
+    "ReplyCode",
+    "Request",
+    "RequestRefusedError",
+    "StatusReply",
+    "StatusRequest",
+    "TakeoffRequest",
+    "decode_body",
+    "refusal",
+    "validate_request",
+]
+
+#: Protocol version carried in every request and reply as ``v``.
+API_VERSION = 1
+#: Largest accepted request payload, bytes.
+MAX_REQUEST_BYTES = 4096
+
+DobSetting = Literal["none", "standard", "hybrid"]
+
+
+class ReplyCode(StrEnum):
+    """Machine-readable outcome of a request (``code`` in every reply)."""
+
+    OK = "ok"
+    # argument checks (server or daemon)
+    INVALID_MASS = "invalid_mass"  #: mass_kg not a finite number > 0
+    MASS_OVER_CAPACITY = "mass_over_capacity"  #: mass_kg above the vehicle's capacity
+    INVALID_ARGUMENT = "invalid_argument"  #: another argument out of range or mistyped
+    # vehicle state (daemon)
+    NOT_ARMED = "not_armed"
+    NOT_OFFBOARD = "not_offboard"
+    NOT_HOVERING = "not_hovering"
+    NOT_LANDED = "not_landed"
+    ALREADY_RELEASED = "already_released"
+    BUSY = "busy"  #: another command is in progress
+    FAILSAFE = "failsafe"  #: a failsafe is active
+    ABORTED = "aborted"  #: accepted, but stopped before completing
+    UNSUPPORTED = "unsupported"  #: the daemon does not offer this command
+    # request checks (server)
+    UNAUTHENTICATED = "unauthenticated"  #: no auth block where one is required
+    BAD_TOKEN = "bad_token"  #: signature does not match the vehicle's token
+    REPLAYED = "replayed"  #: nonce already seen or timestamp out of the window
+    MALFORMED = "malformed"  #: not a JSON object of the schema
+    OVERSIZED = "oversized"  #: payload larger than MAX_REQUEST_BYTES
+    UNSUPPORTED_VERSION = "unsupported_version"  #: ``v`` is not API_VERSION
+    INTERNAL = "internal"  #: the daemon failed while handling the request
+    # client side only (the mission package; never sent by the daemon)
+    TIMEOUT = "timeout"  #: no reply within the client's timeout
+    UNREACHABLE = "unreachable"  #: no daemon at the endpoint / no queryable
+
+
+class RequestRefusedError(DropRefusedError):
+    """A request failed the server-side checks; ``code`` is a :class:`ReplyCode` value."""
+
+
+_Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+
+
+class _Request(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    v: Literal[1] = Field(description="protocol version, must be 1")
+    request_id: str | None = Field(default=None, max_length=64, description="echoed back")
+    auth: dict[str, Any] | None = Field(default=None, description="signature block")
+
+
+class TakeoffRequest(_Request):
+    """Take off and hover at ``alt_m`` metres above the takeoff point (0 < alt_m ≤ 50)."""
+
+    cmd: Literal["takeoff"]
+    alt_m: _Finite = Field(gt=0.0, le=50.0)
+
+
+class DropRequest(_Request):
+    """Release the payload of ``mass_kg`` kilograms (0 < mass_kg; capacity: the daemon)."""
+
+    cmd: Literal["drop"]
+    mass_kg: _Finite = Field(gt=0.0)
+    dob: DobSetting = "hybrid"
+    method: str | None = Field(default=None, max_length=32, pattern=r"^[a-z_]+$")
+
+
+class GotoRequest(_Request):
+    """Fly to ``(x_m, y_m)`` in the mocap world frame, at ``alt_m`` (``None``: keep)."""
+
+    cmd: Literal["goto"]
+    x_m: _Finite = Field(ge=-100.0, le=100.0)
+    y_m: _Finite = Field(ge=-100.0, le=100.0)
+    alt_m: _Finite | None = Field(default=None, gt=0.0, le=50.0)
+
+
+class LandRequest(_Request):
+    """Land at the current position and disarm."""
+
+    cmd: Literal["land"]
+
+
+class StatusRequest(_Request):
+    """Report the vehicle and daemon state; moves nothing."""
+
+    cmd: Literal["status"]
+
+
+Request = TakeoffRequest | DropRequest | GotoRequest | LandRequest | StatusRequest
+
+#: cmd -> request model.
+REQUEST_MODELS: dict[str, type[_Request]] = {
+    "takeoff": TakeoffRequest,
+    "drop": DropRequest,
+    "goto": GotoRequest,
+    "land": LandRequest,
+    "status": StatusRequest,
+}
+#: The commands every daemon serves (``goto`` is optional).
+COMMANDS: tuple[str, ...] = ("takeoff", "drop", "land", "status")
+
+
+class Reply(BaseModel):
+    """Common reply fields; handlers may add more (kept as extra fields)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    v: int = API_VERSION
+    cmd: str | None = None
+    accepted: bool
+    completed: bool = Field(default=False, description="defaults to accepted")
+    code: str = Field(description="a ReplyCode value")
+    error: str | None = None
+    request_id: str | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_completed(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "completed" not in data and "accepted" in data:
+            return {**data, "completed": bool(data["accepted"])}
+        return data
+
+    @property
+    def ok(self) -> bool:
+        """The command was accepted and completed."""
+        return self.accepted and self.completed
+
+
+class DropReport(Reply):
+    """Reply to ``drop``: the metrics of issue 5 over the 7.7 s window (metres)."""
+
+    mass_kg: float | None = None
+    dob: str | None = None
+    method: str | None = None
+    l2_m: float | None = Field(default=None, description="sqrt(sum (z - z_ref)^2), m")
+    max_dev_m: float | None = Field(default=None, description="max |z - z_ref|, m")
+    ss_err_m: float | None = Field(default=None, description="mean |z - z_ref|, last 1 s, m")
+    log: str | None = Field(default=None, description="flight log path on the vehicle")
+
+
+class StatusReply(Reply):
+    """Reply to ``status``. All state fields are optional (``None``: unknown)."""
+
+    armed: bool | None = None
+    flight_mode: str | None = None
+    landed_state: str | None = None
+    alt_m: float | None = Field(default=None, description="altitude, m, z up")
+    hovering: bool | None = None
+    payload_released: bool | None = None
+    failsafe: str | None = None
+    log: str | None = None
+
+
+#: cmd -> reply model.
+REPLY_MODELS: dict[str, type[Reply]] = {
+    "takeoff": Reply,
+    "drop": DropReport,
+    "goto": Reply,
+    "land": Reply,
+    "status": StatusReply,
+}
+
+_ARGUMENT_CODES = {
+    "mass_kg": ReplyCode.INVALID_MASS,
+    "alt_m": ReplyCode.INVALID_ARGUMENT,
+    "x_m": ReplyCode.INVALID_ARGUMENT,
+    "y_m": ReplyCode.INVALID_ARGUMENT,
+    "dob": ReplyCode.INVALID_ARGUMENT,
+    "method": ReplyCode.INVALID_ARGUMENT,
+    "v": ReplyCode.UNSUPPORTED_VERSION,
+}
+
+
+def refusal(
+    code: str, error: str, *, cmd: str | None = None, request_id: str | None = None
+) -> dict[str, Any]:
+    """A refusal reply dict: ``{"accepted": false, "completed": false, "code", "error"}``."""
+    return {
+        "v": API_VERSION,
+        "cmd": cmd,
+        "accepted": False,
+        "completed": False,
+        "code": str(code),
+        "error": error,
+        "request_id": request_id,
+    }
+
+
+def decode_body(payload: bytes | None, *, max_bytes: int = MAX_REQUEST_BYTES) -> dict[str, Any]:
+    """Check the size of a request payload and parse it as one JSON object.
+
+    ``NaN``/``Infinity`` tokens are accepted here so that a NaN mass is refused as
+    ``invalid_mass`` by :func:`validate_request`, not as malformed JSON.
+
+    :raises RequestRefusedError: ``oversized`` or ``malformed``.
+    """
+    if payload is None or len(payload) == 0:
+        raise RequestRefusedError(ReplyCode.MALFORMED, "empty request")
+    if len(payload) > max_bytes:
+        raise RequestRefusedError(
+            ReplyCode.OVERSIZED, f"request of {len(payload)} B exceeds {max_bytes} B"
+        )
+    try:
+        body = json.loads(payload.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise RequestRefusedError(ReplyCode.MALFORMED, f"not UTF-8 JSON: {exc}") from exc
+    if not isinstance(body, dict):
+        raise RequestRefusedError(ReplyCode.MALFORMED, "request is not a JSON object")
+    return body
+
+
+def validate_request(cmd: str, body: dict[str, Any]) -> Request:
+    """Validate a decoded request for the queryable ``cmd``.
+
+    :raises RequestRefusedError: ``unsupported_version`` (``v`` ≠ 1), ``invalid_mass``,
+        ``invalid_argument`` or ``malformed`` (wrong ``cmd``, unknown or mistyped fields).
+    """
+    model = REQUEST_MODELS.get(cmd)
+    if model is None:
+        raise RequestRefusedError(ReplyCode.UNSUPPORTED, f"unknown command {cmd!r}")
+    if body.get("v") != API_VERSION:
+        raise RequestRefusedError(
+            ReplyCode.UNSUPPORTED_VERSION,
+            f"protocol version {body.get('v')!r} not supported (need {API_VERSION})",
+        )
+    if body.get("cmd") != cmd:
+        raise RequestRefusedError(
+            ReplyCode.MALFORMED, f"cmd {body.get('cmd')!r} sent to the {cmd!r} queryable"
+        )
+    try:
+        request = model.model_validate(body)
+    except ValidationError as exc:
+        first = exc.errors(include_url=False, include_input=False)[0]
+        field = str(first["loc"][0]) if first["loc"] else ""
+        code = _ARGUMENT_CODES.get(field, ReplyCode.MALFORMED)
+        if field == "mass_kg" and isinstance(body.get("mass_kg"), float):
+            mass = body["mass_kg"]
+            if not math.isfinite(mass):
+                raise RequestRefusedError(code, "mass_kg: must be finite") from exc
+        where = ".".join(str(p) for p in first["loc"]) or "request"
+        raise RequestRefusedError(code, f"{where}: {first['msg']}") from exc
+    return cast(Request, request)

@@ -1,0 +1,521 @@
+"""Token file, request signing, the request authenticator and the zenoh TLS example config."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import socket
+import subprocess
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+
+from companion.daemon.auth import (
+    REFUSAL_BAD_TOKEN,
+    REFUSAL_MALFORMED,
+    REFUSAL_REPLAYED,
+    REFUSAL_UNAUTHENTICATED,
+    RequestAuthenticator,
+    Secret,
+    TokenFileError,
+    canonical_json,
+    load_secret,
+    load_token,
+    sign_request,
+)
+from companion.zenoh_session import session_config
+
+TOKEN = b"drone1-token-0123456789abcdef-XYZ"
+OTHER_TOKEN = b"drone2-token-0123456789abcdef-XYZ"
+NOW_S = 1_767_225_600.0
+BODY: dict[str, Any] = {"vehicle": "drone1", "command": "drop", "dob": "hybrid", "alt_m": 1.5}
+EXAMPLE = Path(__file__).resolve().parents[1] / "docs" / "zenoh-tls-example.json5"
+
+
+class FakeClock:
+    def __init__(self, t_s: float = NOW_S) -> None:
+        self.t_s = t_s
+
+    def __call__(self) -> float:
+        return self.t_s
+
+
+def _token_file(tmp_path: Path, content: bytes = TOKEN + b"\n", mode: int = 0o600) -> Path:
+    path = tmp_path / "mission.token"
+    path.write_bytes(content)
+    path.chmod(mode)
+    return path
+
+
+# --- token file -------------------------------------------------------------------------
+
+
+def test_load_token_valid_file(tmp_path: Path) -> None:
+    """A 0600 file owned by us is read, and surrounding whitespace stripped."""
+    assert load_token(_token_file(tmp_path)) == TOKEN
+
+
+@pytest.mark.parametrize("mode", [0o640, 0o604, 0o644, 0o660, 0o606])
+def test_load_token_refuses_group_or_world_access(tmp_path: Path, mode: int) -> None:
+    """Any group/other permission bit is refused, naming the mode and the fix."""
+    path = _token_file(tmp_path, mode=mode)
+    with pytest.raises(TokenFileError, match=f"{mode:04o}.*chmod 600"):
+        load_token(path)
+
+
+def test_load_token_accepts_owner_read_only(tmp_path: Path) -> None:
+    """Mode 0400 is fine."""
+    assert load_token(_token_file(tmp_path, mode=0o400)) == TOKEN
+
+
+@pytest.mark.parametrize("content", [b"", b"  \n\t\n", b"short\n"])
+def test_load_token_refuses_empty_or_short(tmp_path: Path, content: bytes) -> None:
+    """An empty (or whitespace-only, or too short) token file is refused."""
+    with pytest.raises(TokenFileError, match="empty|at least"):
+        load_token(_token_file(tmp_path, content=content))
+
+
+def test_load_token_refuses_missing_and_symlink(tmp_path: Path) -> None:
+    """A missing file and a symlink (even to a good file) are refused."""
+    with pytest.raises(TokenFileError, match="does not exist"):
+        load_token(tmp_path / "nope")
+    link = tmp_path / "link.token"
+    link.symlink_to(_token_file(tmp_path))
+    with pytest.raises(TokenFileError, match="symlink"):
+        load_token(link)
+
+
+def test_load_token_refuses_directory(tmp_path: Path) -> None:
+    """A directory is not a token file."""
+    d = tmp_path / "dir"
+    d.mkdir(mode=0o700)
+    with pytest.raises(TokenFileError):
+        load_token(d)
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="chown to another user needs root")
+def test_load_token_refuses_other_owner(tmp_path: Path) -> None:
+    """A file owned by another user is refused even with mode 0600."""
+    path = _token_file(tmp_path)
+    os.chown(path, 65534, 65534)
+    with pytest.raises(TokenFileError, match="owned by uid 65534"):
+        load_token(path)
+
+
+def test_load_token_error_never_contains_token(tmp_path: Path) -> None:
+    """Refusal messages name the file and mode, never the content."""
+    path = _token_file(tmp_path, mode=0o644)
+    with pytest.raises(TokenFileError) as info:
+        load_token(path)
+    assert TOKEN.decode() not in str(info.value)
+    assert str(path) in str(info.value)
+
+
+def test_secret_is_redacted() -> None:
+    """repr, str, format and pickling of a Secret never reveal it."""
+    import pickle
+
+    s = Secret(TOKEN)
+    for text in (repr(s), str(s), f"{s}", f"{s!r}", "%s" % s, repr([s])):
+        assert TOKEN.decode() not in text
+        assert "redacted" in text
+    assert s.reveal() == TOKEN
+    assert s == Secret(TOKEN)
+    assert s != Secret(OTHER_TOKEN)
+    with pytest.raises(TypeError):
+        pickle.dumps(s)
+    with pytest.raises(TypeError):
+        hash(s)
+
+
+def test_load_secret_wraps_token(tmp_path: Path) -> None:
+    """load_secret gives a redacted Secret of the same bytes."""
+    s = load_secret(_token_file(tmp_path))
+    assert s.reveal() == TOKEN
+    assert TOKEN.decode() not in repr(s)
+
+
+# --- signing and checking ---------------------------------------------------------------
+
+
+def test_canonical_json_sorted_compact() -> None:
+    """Canonical JSON sorts keys at every level and has no whitespace."""
+    assert canonical_json({"b": {"y": 1, "x": [1, 2]}, "a": "é"}) == (
+        b'{"a":"\\u00e9","b":{"x":[1,2],"y":1}}'
+    )
+    with pytest.raises(ValueError):
+        canonical_json({"x": float("nan")})
+
+
+def test_sign_request_adds_auth_and_keeps_body() -> None:
+    """sign_request returns a copy with auth {ts, nonce, mac}; the input is untouched."""
+    body = dict(BODY)
+    signed = sign_request(body, TOKEN, now_s=NOW_S, nonce="n" * 32)
+    assert body == BODY
+    assert {k: v for k, v in signed.items() if k != "auth"} == BODY
+    assert set(signed["auth"]) == {"ts", "nonce", "mac"}
+    assert signed["auth"]["ts"] == NOW_S
+    assert len(signed["auth"]["mac"]) == 64
+    # Deterministic for a given ts and nonce, independent of key order.
+    again = sign_request(dict(reversed(list(BODY.items()))), TOKEN, now_s=NOW_S, nonce="n" * 32)
+    assert again["auth"] == signed["auth"]
+
+
+def test_sign_request_mac_matches_independent_hmac() -> None:
+    """The MAC is HMAC-SHA256 over canonical {"body", "nonce", "ts"}, checked with hmac directly."""
+    import hashlib
+    import hmac
+
+    signed = sign_request(BODY, TOKEN, now_s=NOW_S, nonce="abcdefghijklmnop")
+    message = json.dumps(
+        {"body": BODY, "nonce": "abcdefghijklmnop", "ts": NOW_S},
+        sort_keys=True,
+        separators=(",", ":"),
+    ).encode()
+    assert signed["auth"]["mac"] == hmac.new(TOKEN, message, hashlib.sha256).hexdigest()
+
+
+def test_sign_request_random_nonces_differ() -> None:
+    """Default nonces are random: two signatures of the same body differ."""
+    a = sign_request(BODY, TOKEN, now_s=NOW_S)
+    b = sign_request(BODY, TOKEN, now_s=NOW_S)
+    assert a["auth"]["nonce"] != b["auth"]["nonce"]
+    assert a["auth"]["mac"] != b["auth"]["mac"]
+
+
+def test_authenticator_accepts_valid_request() -> None:
+    """A correctly signed, fresh request is accepted (None)."""
+    check = RequestAuthenticator(TOKEN, clock=FakeClock())
+    assert check(sign_request(BODY, TOKEN, now_s=NOW_S)) is None
+    assert check(sign_request(BODY, Secret(TOKEN), now_s=NOW_S + 4.0)) is None
+
+
+def test_authenticator_refuses_missing_auth() -> None:
+    """No auth block, or a malformed one, is 'unauthenticated'."""
+    check = RequestAuthenticator(TOKEN, clock=FakeClock())
+    good = sign_request(BODY, TOKEN, now_s=NOW_S)["auth"]
+    assert check(dict(BODY)) == REFUSAL_UNAUTHENTICATED
+    bad_blocks: list[Any] = [
+        "x",
+        {},
+        {**good, "mac": None},
+        {**good, "mac": "zz"},
+        {**good, "ts": "now"},
+        {**good, "ts": True},
+        {**good, "ts": float("inf")},
+        {**good, "nonce": "short"},
+        {**good, "nonce": 12345678901234567890},
+    ]
+    for block in bad_blocks:
+        assert check({**BODY, "auth": block}) == REFUSAL_UNAUTHENTICATED, block
+
+
+def test_authenticator_refuses_wrong_token() -> None:
+    """A request signed with another vehicle's token is 'bad_token'."""
+    check = RequestAuthenticator(TOKEN, clock=FakeClock())
+    assert check(sign_request(BODY, OTHER_TOKEN, now_s=NOW_S)) == REFUSAL_BAD_TOKEN
+
+
+def test_authenticator_refuses_tampered_body() -> None:
+    """Changing any signed field (vehicle, command, parameters) after signing is 'bad_token'."""
+    check = RequestAuthenticator(TOKEN, clock=FakeClock())
+    signed = sign_request(BODY, TOKEN, now_s=NOW_S)
+    for change in ({"vehicle": "drone2"}, {"command": "land"}, {"alt_m": 3.0}, {"extra": 1}):
+        assert check({**signed, **change}) == REFUSAL_BAD_TOKEN, change
+    tampered_ts = {**signed, "auth": {**signed["auth"], "ts": NOW_S + 1.0}}
+    assert check(tampered_ts) == REFUSAL_BAD_TOKEN
+    tampered_mac = {**signed, "auth": {**signed["auth"], "mac": "0" * 64}}
+    assert check(tampered_mac) == REFUSAL_BAD_TOKEN
+    # The untouched request still passes.
+    assert check(signed) is None
+
+
+def test_authenticator_refuses_other_vehicle() -> None:
+    """With vehicle= set, a body naming another vehicle is refused even if correctly signed."""
+    check = RequestAuthenticator(TOKEN, vehicle="drone1", clock=FakeClock())
+    assert check(sign_request({**BODY, "vehicle": "drone2"}, TOKEN, now_s=NOW_S)) == (
+        REFUSAL_BAD_TOKEN
+    )
+    assert check(sign_request(BODY, TOKEN, now_s=NOW_S)) is None
+
+
+def test_authenticator_refuses_replayed_request() -> None:
+    """The same signed request twice: the second is 'replayed'."""
+    check = RequestAuthenticator(TOKEN, clock=FakeClock())
+    signed = sign_request(BODY, TOKEN, now_s=NOW_S)
+    assert check(signed) is None
+    assert check(json.loads(json.dumps(signed))) == REFUSAL_REPLAYED
+
+
+@pytest.mark.parametrize("offset_s", [-5.001, 5.001, -3600.0, 86400.0])
+def test_authenticator_refuses_stale_or_future_timestamp(offset_s: float) -> None:
+    """A timestamp more than max_skew_s away from now is 'replayed'."""
+    check = RequestAuthenticator(TOKEN, max_skew_s=5.0, clock=FakeClock())
+    assert check(sign_request(BODY, TOKEN, now_s=NOW_S + offset_s)) == REFUSAL_REPLAYED
+
+
+def test_authenticator_remembers_nonce_while_timestamp_is_valid() -> None:
+    """A replay late within the skew window is still caught; nonces then expire."""
+    clock = FakeClock()
+    check = RequestAuthenticator(TOKEN, max_skew_s=5.0, clock=clock)
+    signed = sign_request(BODY, TOKEN, now_s=NOW_S + 4.9)  # accepted early, ts in the future
+    assert check(signed) is None
+    clock.t_s = NOW_S + 9.8  # ts is still within 5 s of now: must still be refused
+    assert check(signed) == REFUSAL_REPLAYED
+    clock.t_s = NOW_S + 60.0
+    assert check(sign_request(BODY, TOKEN, now_s=clock.t_s)) is None
+    assert check.remembered_nonces == 1  # the old nonce was forgotten
+
+
+def test_authenticator_nonce_cache_is_bounded() -> None:
+    """At max_nonces the authenticator refuses new requests instead of forgetting live nonces."""
+    clock = FakeClock()
+    check = RequestAuthenticator(TOKEN, max_nonces=8, clock=clock)
+    for _ in range(8):
+        assert check(sign_request(BODY, TOKEN, now_s=clock.t_s)) is None
+    assert check(sign_request(BODY, TOKEN, now_s=clock.t_s)) == REFUSAL_REPLAYED
+    assert check.remembered_nonces == 8
+    clock.t_s += 11.0  # past the replay window: room again
+    assert check(sign_request(BODY, TOKEN, now_s=clock.t_s)) is None
+    assert check.remembered_nonces == 1
+
+
+def test_authenticator_bad_macs_do_not_fill_cache() -> None:
+    """Requests without the token never reach the nonce cache."""
+    check = RequestAuthenticator(TOKEN, max_nonces=4, clock=FakeClock())
+    for _ in range(50):
+        assert check(sign_request(BODY, OTHER_TOKEN, now_s=NOW_S)) == REFUSAL_BAD_TOKEN
+    assert check.remembered_nonces == 0
+    assert check(sign_request(BODY, TOKEN, now_s=NOW_S)) is None
+
+
+def test_authenticator_refuses_unserialisable_body() -> None:
+    """A body without a canonical JSON form (NaN) is 'malformed', not an exception."""
+    check = RequestAuthenticator(TOKEN, clock=FakeClock())
+    signed = sign_request(BODY, TOKEN, now_s=NOW_S)
+    assert check({**signed, "alt_m": float("nan")}) == REFUSAL_MALFORMED
+    assert check(["not", "a", "dict"]) == REFUSAL_MALFORMED  # type: ignore[arg-type]
+
+
+def test_authenticator_thread_safe_single_acceptance() -> None:
+    """The same request raced from 16 threads is accepted exactly once."""
+    check = RequestAuthenticator(TOKEN, clock=FakeClock())
+    signed = sign_request(BODY, TOKEN, now_s=NOW_S)
+    results: list[str | None] = []
+    lock = threading.Lock()
+    barrier = threading.Barrier(16)
+
+    def worker() -> None:
+        barrier.wait()
+        code = check(signed)
+        with lock:
+            results.append(code)
+
+    threads = [threading.Thread(target=worker) for _ in range(16)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert results.count(None) == 1
+    assert results.count(REFUSAL_REPLAYED) == 15
+
+
+def test_authenticator_parameter_validation() -> None:
+    """Nonsense parameters are refused at construction."""
+    with pytest.raises(ValueError):
+        RequestAuthenticator(b"")
+    with pytest.raises(ValueError):
+        RequestAuthenticator(TOKEN, max_skew_s=0.0)
+    with pytest.raises(ValueError):
+        RequestAuthenticator(TOKEN, max_skew_s=5.0, replay_window_s=6.0)
+    with pytest.raises(ValueError):
+        RequestAuthenticator(TOKEN, max_nonces=0)
+
+
+def test_token_never_in_repr_or_logs(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """Neither the token nor its hex appears in any repr or log line, for every outcome."""
+    caplog.set_level(logging.DEBUG)
+    token = load_token(_token_file(tmp_path))
+    check = RequestAuthenticator(token, vehicle="drone1", clock=FakeClock())
+    signed = sign_request(BODY, token, now_s=NOW_S)
+    outcomes = [
+        check(signed),
+        check(signed),
+        check(dict(BODY)),
+        check(sign_request(BODY, OTHER_TOKEN, now_s=NOW_S)),
+        check(sign_request(BODY, token, now_s=NOW_S - 100.0)),
+        check({**signed, "alt_m": float("nan")}),
+    ]
+    assert outcomes == [
+        None,
+        REFUSAL_REPLAYED,
+        REFUSAL_UNAUTHENTICATED,
+        REFUSAL_BAD_TOKEN,
+        REFUSAL_REPLAYED,
+        REFUSAL_MALFORMED,
+    ]
+    assert len([r for r in caplog.records if r.levelno >= logging.WARNING]) == 5
+    logging.getLogger("test").info("authenticator is %r", check)
+    text = caplog.text + repr(check) + str(check)
+    for needle in (TOKEN.decode(), TOKEN.hex(), repr(TOKEN)):
+        assert needle not in text
+
+
+# --- the documented zenoh TLS + access-control config -----------------------------------
+
+
+def test_zenoh_tls_example_parses_with_zenoh() -> None:
+    """docs/zenoh-tls-example.json5 is valid for the installed zenoh (unknown keys fail)."""
+    conf = zenoh.Config.from_file(str(EXAMPLE))
+    tls = json.loads(conf.get_json("transport/link/tls"))
+    acl = json.loads(conf.get_json("access_control"))
+    assert tls["enable_mtls"] is True
+    assert acl["enabled"] is True
+    assert acl["default_permission"] == "deny"
+    listen = json.loads(conf.get_json("listen/endpoints"))
+    assert all(e.startswith("tls/") or e.startswith("tcp/127.0.0.1:") for e in listen)
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _openssl(*args: str) -> None:
+    subprocess.run(["openssl", *args], check=True, capture_output=True, timeout=60)
+
+
+@pytest.fixture(scope="module")
+def pki(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A throw-away CA and certificates for drone1 (server), ground-station and intruder."""
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not installed")
+    d = tmp_path_factory.mktemp("pki")
+    ec = ("-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes")
+    _openssl(
+        "req", "-x509", *ec, "-keyout", str(d / "ca-key.pem"), "-out", str(d / "ca.pem"),
+        "-days", "2", "-subj", "/CN=test-ca",
+        "-addext", "basicConstraints=critical,CA:TRUE",
+        "-addext", "keyUsage=critical,keyCertSign,cRLSign",
+    )  # fmt: skip
+    for name, san in [
+        ("drone1", "IP:127.0.0.1,DNS:localhost"),
+        ("ground-station", "DNS:ground-station"),
+        ("intruder", "DNS:intruder"),
+    ]:
+        _openssl(
+            "req", *ec, "-keyout", str(d / f"{name}-key.pem"), "-out", str(d / f"{name}.csr"),
+            "-subj", f"/CN={name}",
+        )  # fmt: skip
+        ext = d / f"{name}.ext"
+        ext.write_text(
+            f"subjectAltName={san}\nbasicConstraints=CA:FALSE\nkeyUsage=digitalSignature\n"
+            "extendedKeyUsage=serverAuth,clientAuth\n"
+        )
+        _openssl(
+            "x509", "-req", "-in", str(d / f"{name}.csr"), "-CA", str(d / "ca.pem"),
+            "-CAkey", str(d / "ca-key.pem"), "-CAcreateserial", "-out", str(d / f"{name}.pem"),
+            "-days", "2", "-extfile", str(ext),
+        )  # fmt: skip
+    return d
+
+
+@pytest.fixture
+def tls_vehicle(pki: Path) -> Iterator[tuple[int, int]]:
+    """The vehicle side, configured from the example file (paths and endpoints swapped)."""
+    example = zenoh.Config.from_file(str(EXAMPLE))
+    tls = json.loads(example.get_json("transport/link/tls"))
+    tls.update(
+        root_ca_certificate=str(pki / "ca.pem"),
+        listen_certificate=str(pki / "drone1.pem"),
+        listen_private_key=str(pki / "drone1-key.pem"),
+        connect_certificate=str(pki / "drone1.pem"),
+        connect_private_key=str(pki / "drone1-key.pem"),
+    )
+    acl = json.loads(example.get_json("access_control"))
+    tcp_port, tls_port = _free_port(), _free_port()
+    session = zenoh.open(
+        session_config(
+            listen=[f"tcp/127.0.0.1:{tcp_port}", f"tls/127.0.0.1:{tls_port}"],
+            extra_json5={"transport/link/tls": tls, "access_control": acl},
+        )
+    )
+
+    def reply(query: zenoh.Query) -> None:
+        query.reply(query.key_expr, b'{"accepted": true}')
+
+    queryables = [
+        session.declare_queryable("companion/drone1/status", reply),
+        session.declare_queryable("companion/drone2/status", reply),
+    ]
+    try:
+        yield tcp_port, tls_port
+    finally:
+        for q in queryables:
+            q.undeclare()
+        session.close()
+
+
+def _tls_client(pki: Path, port: int, name: str | None) -> zenoh.Session:
+    tls: dict[str, Any] = {
+        "root_ca_certificate": str(pki / "ca.pem"),
+        "verify_name_on_connect": True,
+        "enable_mtls": True,
+    }
+    if name is not None:
+        tls.update(
+            connect_certificate=str(pki / f"{name}.pem"),
+            connect_private_key=str(pki / f"{name}-key.pem"),
+        )
+    return zenoh.open(
+        session_config(
+            connect=[f"tls/127.0.0.1:{port}"],
+            mode="client",
+            extra_json5={"transport/link/tls": tls},
+        )
+    )
+
+
+def _replies(session: zenoh.Session, key: str, *, for_s: float) -> list[bytes]:
+    """Query ``key`` until a reply arrives or ``for_s`` passes (declarations propagate)."""
+    deadline = time.monotonic() + for_s
+    while True:
+        got = [r.ok.payload.to_bytes() for r in session.get(key, timeout=0.3) if r.ok]
+        if got or time.monotonic() > deadline:
+            return got
+
+
+def test_zenoh_tls_example_mtls_and_acl(pki: Path, tls_vehicle: tuple[int, int]) -> None:
+    """With the example config: the ground station's cert may query companion/drone1/**;
+    another vehicle's key, another CN, and a peer without a certificate get nothing."""
+    tcp_port, tls_port = tls_vehicle
+    ground = _tls_client(pki, tls_port, "ground-station")
+    try:
+        assert _replies(ground, "companion/drone1/status", for_s=5.0) == [b'{"accepted": true}']
+        assert _replies(ground, "companion/drone2/status", for_s=1.0) == []
+    finally:
+        ground.close()
+
+    intruder = _tls_client(pki, tls_port, "intruder")  # valid CA signature, wrong CN
+    try:
+        assert _replies(intruder, "companion/drone1/status", for_s=1.5) == []
+    finally:
+        intruder.close()
+
+    with pytest.raises(zenoh.ZError):
+        _tls_client(pki, tls_port, None).close()  # mTLS: no certificate, no session
+
+    local = zenoh.open(session_config(connect=[f"tcp/127.0.0.1:{tcp_port}"], mode="client"))
+    try:
+        assert _replies(local, "companion/drone1/status", for_s=5.0) == [b'{"accepted": true}']
+    finally:
+        local.close()

@@ -1,0 +1,172 @@
+"""ControlLaw in-process, faster than real time: hover, drops, bumpless DOB enable."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion.daemon.config import CompanionConfig, ControlConfig, load_config
+from companion.daemon.control_law import ControlLaw
+from companion.daemon.dob_design import (
+    builtin_position_design,
+    builtin_thrust_design,
+    design_for_mode,
+    load_design_file,
+)
+
+G = 9.80665
+DT = 0.01
+
+
+class _ThrustPlant:
+    """Reference plant for unit tests: point mass, thrust ∝ command with first-order lag τ;
+    hover thrust exactly ``hover`` with the payload attached. 1 ms Euler sub-steps."""
+
+    def __init__(self, *, hover: float = 0.5, m0_kg: float = 1.35, payload_kg: float = 0.095):
+        self.m0, self.m = m0_kg, m0_kg + payload_kg
+        self.k_n = self.m * G / hover
+        self.z, self.v, self.thrust = 1.0, 0.0, hover
+
+    def step(self, cmd: float, dt_s: float = DT) -> None:
+        for _ in range(10):
+            h = dt_s / 10
+            self.thrust += (cmd - self.thrust) * h / 0.03
+            a = self.thrust * self.k_n / self.m - G
+            self.v += a * h
+            self.z += self.v * h
+
+
+def _fly(dob: str, *, drop_at_s: float = 3.0, noise_m: float = 0.0005, seed: int = 1):
+    cfg = load_config(None)
+    law = ControlLaw(cfg, design_for_mode("thrust", hover_thrust=0.5), hover_thrust=0.5)
+    law.set_reference(z_ref_m=1.0, x_m=0.0, y_m=0.0, yaw_deg=0.0)
+    plant = _ThrustPlant()
+    law.engage(z_m=plant.z, xy_m=(0.0, 0.0))
+    rng = np.random.default_rng(seed)
+    outs = []
+    for k in range(2000):
+        t = k * DT
+        out = law.step(plant.z + rng.normal(0.0, noise_m), (0.0, 0.0), t)
+        outs.append(out)
+        if k == int(drop_at_s / DT):
+            law.begin_drop(None, dob, t)  # type: ignore[arg-type]
+            plant.m = plant.m0
+        if law.drop_window_done:
+            break
+        plant.step(out.setpoint.thrust_norm)
+    w = law.drop_window()
+    e = w.z_m - w.z_ref_m
+    return law, outs, float(np.sqrt(np.sum(e**2))), float(np.max(np.abs(e)))
+
+
+def test_control_law_hover_holds() -> None:
+    """Before the drop the hover stays within 5 mm with 0.5 mm mocap noise."""
+    _, outs, _, _ = _fly("none")
+    z = np.array([o.dob.z_m for o in outs[50:300]])
+    assert np.max(np.abs(z - 1.0)) < 0.005
+    thrust = np.array([o.setpoint.thrust_norm for o in outs[50:300]])
+    assert np.all(np.abs(thrust - 0.5) < 0.05)
+
+
+def test_control_law_standard_beats_none() -> None:
+    """A 0.095 kg drop: the standard DOB's L2 and max deviation are well below no-DOB."""
+    law_n, _, l2_none, max_none = _fly("none")
+    _, _, l2_std, max_std = _fly("standard")
+    assert law_n.drop_window().z_m.size == 770  # 7.7 s at 100 Hz
+    assert l2_std < 0.5 * l2_none
+    assert max_std < max_none
+
+
+def test_control_law_bumpless_dob_enable() -> None:
+    """Enabling the DOB in a steady hover leaves the thrust command continuous."""
+    cfg = load_config(None)
+    law = ControlLaw(cfg, builtin_thrust_design(hover_thrust=0.5), hover_thrust=0.5)
+    law.set_reference(z_ref_m=1.0, x_m=0.0, y_m=0.0, yaw_deg=0.0)
+    plant = _ThrustPlant(hover=0.5)
+    law.engage(z_m=1.0, xy_m=(0.0, 0.0), thrust_norm=0.52)  # trim differs from hover param
+    prev = None
+    jumps = []
+    for k in range(600):
+        out = law.step(plant.z, (0.0, 0.0), k * DT)
+        if prev is not None:
+            jumps.append(abs(out.setpoint.thrust_norm - prev))
+        if k == 400:
+            law.set_dob("standard")
+        prev = out.setpoint.thrust_norm
+        plant.step(out.setpoint.thrust_norm)
+    assert law.dob_mode == "standard"
+    assert max(jumps[395:]) < 1e-3
+
+
+def test_control_law_hybrid_learning_signal_starts_at_release() -> None:
+    """Hybrid: d̂_l is 0 before begin_drop and plays sample 0 on the next step."""
+    cfg = load_config(None)
+    law = ControlLaw(cfg, builtin_thrust_design(hover_thrust=0.5), hover_thrust=0.5)
+    law.set_reference(z_ref_m=1.0, x_m=0.0, y_m=0.0, yaw_deg=0.0)
+    law.engage(z_m=1.0, xy_m=(0.0, 0.0))
+    assert law.step(1.0, (0.0, 0.0), 0.0).dob.d_hat_l == 0.0
+    law.begin_drop([0.01, 0.02, 0.03], "hybrid", 0.0)
+    got = [law.step(1.0, (0.0, 0.0), (k + 1) * DT).dob.d_hat_l for k in range(5)]
+    assert got == pytest.approx([0.01, 0.02, 0.03, 0.0, 0.0])
+    with pytest.raises(ValueError):
+        law.begin_drop(None, "hybrid", 1.0)
+
+
+def test_control_law_position_mode_shifts_z_setpoint() -> None:
+    """Position mode: u_a1 = z_ref, the NED z setpoint is −(z_ref − d̂_a), xy held."""
+    cfg = CompanionConfig(control=ControlConfig(mode="position"))
+    law = ControlLaw(cfg, builtin_position_design(), hover_thrust=0.5)
+    law.set_reference(z_ref_m=1.0, x_m=0.5, y_m=0.25, yaw_deg=30.0)
+    law.engage(z_m=1.0, xy_m=(0.5, 0.25))
+    law.set_dob("standard")
+    out = law.step(1.0, (0.5, 0.25), 0.0)
+    assert out.setpoint.mode == "position"
+    assert out.setpoint.z_ned_m == pytest.approx(-1.0)
+    assert (out.setpoint.x_ned_m, out.setpoint.y_ned_m) == (0.5, -0.25)
+    for k in range(1, 50):  # the vehicle sinks 5 cm: the DOB raises the setpoint
+        out = law.step(0.95, (0.5, 0.25), k * DT)
+    assert out.dob.u_a1 == 1.0
+    assert -out.setpoint.z_ned_m > 1.0
+    assert out.setpoint.yaw_deg == 30.0
+
+
+def test_control_law_xy_hold_tilts_toward_target() -> None:
+    """Thrust mode: 0.2 m north of target (mocap x) gives nose-down-backwards → positive pitch,
+    1 m east-offset within the tilt limit."""
+    cfg = load_config(None)
+    law = ControlLaw(cfg, builtin_thrust_design(hover_thrust=0.5), hover_thrust=0.5)
+    law.set_reference(z_ref_m=1.0, x_m=0.0, y_m=0.0, yaw_deg=0.0)
+    law.engage(z_m=1.0, xy_m=(0.2, 0.0))
+    out = law.step(1.0, (0.2, 0.0), 0.0)
+    assert out.setpoint.pitch_deg > 0.0  # must accelerate south: nose up
+    law.engage(z_m=1.0, xy_m=(0.0, 5.0))  # 5 m west (mocap y left): accelerate east, roll right
+    out = law.step(1.0, (0.0, 5.0), 0.0)
+    assert 0.0 < out.setpoint.roll_deg <= cfg.limits.max_tilt_deg + 1e-9
+
+
+def test_control_law_thrust_design_noise_gain() -> None:
+    """Built-in thrust design: 0.5 mm RMS white mocap noise gives < 0.005 RMS in M{z}
+    (normalised thrust), Q has unit DC gain, M is stable."""
+    from scipy import signal
+
+    d = builtin_thrust_design(hover_thrust=0.5)
+    assert d.q.dcgain() == pytest.approx(1.0, abs=1e-9)
+    assert np.all(np.abs(np.roots(d.m.den)) < 1.0)
+    x = np.random.default_rng(0).normal(0.0, 0.0005, 50_000)
+    y = signal.lfilter(d.m.num, d.m.den, x)[1000:]
+    assert float(np.std(y)) < 0.005
+
+
+def test_control_law_design_file_roundtrip(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A design file with the thrust mode only; position falls back to the built-in."""
+    import json
+
+    d = builtin_thrust_design(hover_thrust=0.45)
+    f = tmp_path / "design.json"
+    f.write_text(json.dumps({"thrust": {"P_hat": d.p_hat.to_json(), "Q": d.q.to_json()}}))
+    loaded = load_design_file(f, "thrust")
+    assert loaded is not None
+    assert np.allclose(loaded.m.num, d.m.num)
+    assert load_design_file(f, "position") is None
+    assert design_for_mode("position", hover_thrust=0.5, design_file=f).source == "paper-eq34"
+    assert loaded.source.startswith("file:")

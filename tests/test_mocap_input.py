@@ -1,0 +1,98 @@
+"""Mocap input over real zenoh on loopback: good poses delivered, malformed ones counted."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+import struct
+import time
+from collections.abc import Iterator
+
+import pytest
+import zenoh
+
+from companion.daemon.mocap_input import MocapInput, classify
+from companion.pose import Pose, encode_pose
+from companion.zenoh_session import open_session
+
+KEY = "vicon/testdrone/pose"
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def sessions() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
+    port = _free_port()
+    pub = open_session(listen=[f"tcp/127.0.0.1:{port}"])
+    sub = open_session(connect=[f"tcp/127.0.0.1:{port}"])
+    try:
+        yield pub, sub
+    finally:
+        sub.close()
+        pub.close()
+
+
+def _pose(seq: int, t_us: int, z_m: float = 1.0) -> Pose:
+    return Pose(seq=seq, t_us=t_us, x_m=0.1, y_m=-0.2, z_m=z_m)
+
+
+def test_mocap_input_classify_reasons() -> None:
+    """Each defect of a record maps to its reason."""
+    good = encode_pose(_pose(1, 1000))
+    assert classify(good)[1] is None
+    assert classify(good[:-1])[1] == "size"
+    assert classify(b"XPOS" + good[4:])[1] == "magic"
+    assert classify(good[:4] + struct.pack("<H", 9) + good[6:])[1] == "version"
+    assert classify(encode_pose(_pose(1, 1000, z_m=math.nan)))[1] == "non_finite"
+    bad_q = Pose(seq=1, t_us=1, x_m=0, y_m=0, z_m=1, qw=2.0)
+    assert classify(encode_pose(bad_q))[1] == "quaternion"
+    invalid = Pose(seq=1, t_us=1, x_m=0, y_m=0, z_m=1, flags=0)
+    assert classify(encode_pose(invalid))[1] == "not_valid"
+
+
+async def test_mocap_input_malformed_counted_and_ignored(
+    sessions: tuple[zenoh.Session, zenoh.Session],
+) -> None:
+    """Good poses arrive as Pose objects; wrong size, bad magic, NaN, backwards and duplicate
+    records are counted per reason and never delivered."""
+    pub_session, sub_session = sessions
+    async with MocapInput(session=sub_session, key=KEY) as mocap:
+        pub = pub_session.declare_publisher(KEY)
+        await asyncio.sleep(0.5)  # let the subscription propagate
+        t0 = time.time_ns() // 1000
+        pub.put(encode_pose(_pose(1, t0)))
+        first = await mocap.wait_pose(timeout_s=2.0)
+        assert first is not None
+        assert first.pose.seq == 1
+        good = encode_pose(_pose(2, t0 + 10_000))
+        for payload in (
+            good[:40],  # size
+            b"ABCD" + good[4:],  # magic
+            encode_pose(_pose(3, t0 + 20_000, z_m=math.nan)),  # NaN
+            encode_pose(_pose(4, t0 - 10_000)),  # backwards in time
+            encode_pose(_pose(1, t0 + 30_000)),  # duplicate seq
+        ):
+            pub.put(payload)
+        pub.put(encode_pose(_pose(5, t0 + 40_000, z_m=1.5)))
+        nxt = await mocap.wait_pose(timeout_s=2.0)
+        assert nxt is not None
+        assert nxt.pose.seq == 5
+        assert nxt.pose.z_m == 1.5
+        stats = mocap.stats()
+        assert stats["accepted"] == 2
+        m = stats["malformed"]
+        assert (m["size"], m["magic"], m["non_finite"], m["backwards"], m["duplicate"]) == (
+            1,
+            1,
+            1,
+            1,
+            1,
+        )
+        assert mocap.age_s() < 1.0
+        assert await mocap.wait_pose(timeout_s=0.05) is None
+        pub.undeclare()
