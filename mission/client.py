@@ -6,18 +6,21 @@ reply, which is sent when the command has finished. A refusal is *returned* (``a
 false, ``code`` says why); only a missing reply raises (:class:`MissionTimeoutError`,
 :class:`MissionUnreachableError`).
 
-Arguments are sent as given: a ``mass_kg`` that is not a number (a string, NaN) reaches the
-daemon and is refused there as ``invalid_mass``, so the check that protects the vehicle is the
-daemon's, not the client's.
+Arguments are sent as given: a ``mass_kg`` that is not a number (a string, NaN — sent as the
+string ``"NaN"``, since JSON has no NaN) reaches the daemon and is refused there as
+``invalid_mass``, so the check that protects the vehicle is the daemon's, not the client's.
 
 With ``token`` (the vehicle's secret, bytes; see :func:`read_token_file`), the request is
-signed by ``companion.daemon.auth.sign_request(body, token)`` before it is sent.
+signed by ``companion.daemon.auth.sign_request(body, token, vehicle=vehicle)`` before it is
+sent (HMAC-SHA256 over canonical JSON with a timestamp and a nonce, the vehicle name bound in).
 """
 
 from __future__ import annotations
 
 import asyncio
+import inspect
 import json
+import math
 import os
 import time
 import uuid
@@ -85,14 +88,45 @@ class MissionUnreachableError(MissionError):
 
 
 def read_token_file(path: str | os.PathLike[str]) -> bytes:
-    """Read the vehicle token (surrounding whitespace stripped). Never log the result."""
-    token = Path(path).read_bytes().strip()
+    """Read the vehicle token. Never log the result.
+
+    Uses ``companion.daemon.auth.load_token`` (which refuses files readable by others and
+    short tokens) when that module is present, else reads and strips the file.
+
+    :raises MissionError: code ``unauthenticated``, the file is unusable.
+    """
+    try:
+        from companion.daemon import auth
+    except ImportError:  # pragma: no cover - auth ships with the daemon
+        auth = None  # type: ignore[assignment]
+    load_token = getattr(auth, "load_token", None)
+    try:
+        if load_token is not None:
+            token = bytes(load_token(Path(path)))
+        else:
+            token = Path(path).read_bytes().strip()
+    except (OSError, CompanionError) as exc:
+        raise MissionError(ReplyCode.UNAUTHENTICATED, str(exc)) from exc
     if not token:
         raise MissionError(ReplyCode.UNAUTHENTICATED, f"token file {path} is empty")
     return token
 
 
-def _sign(body: dict[str, Any], token: bytes) -> dict[str, Any]:
+def _json_compatible(value: Any) -> Any:
+    """Non-finite floats as strings ("NaN", "Infinity"): standard JSON that can be signed.
+
+    The daemon refuses them like any other non-number (``invalid_mass``).
+    """
+    if isinstance(value, float) and not math.isfinite(value):
+        return json.dumps(value)
+    if isinstance(value, dict):
+        return {k: _json_compatible(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_compatible(v) for v in value]
+    return value
+
+
+def _sign(body: dict[str, Any], token: bytes, vehicle: str) -> dict[str, Any]:
     try:
         from companion.daemon import auth
     except ImportError as exc:
@@ -101,10 +135,15 @@ def _sign(body: dict[str, Any], token: bytes) -> dict[str, Any]:
         ) from exc
     sign = getattr(auth, "sign_request", None)
     if sign is None:
-        raise MissionError(
-            ReplyCode.UNAUTHENTICATED, "companion.daemon.auth has no sign_request()"
-        )
-    signed = sign(body, token)
+        raise MissionError(ReplyCode.UNAUTHENTICATED, "companion.daemon.auth has no sign_request()")
+    try:
+        # bind the vehicle name into the MAC when the scheme supports it (auth.py's vehicle=)
+        if "vehicle" in inspect.signature(sign).parameters:
+            signed = sign(body, token, vehicle=vehicle)
+        else:
+            signed = sign(body, token)
+    except ValueError as exc:
+        raise MissionError(ReplyCode.INTERNAL, f"request cannot be signed: {exc}") from exc
     if not isinstance(signed, dict):
         raise MissionError(ReplyCode.INTERNAL, "sign_request() did not return a dict")
     return signed
@@ -137,9 +176,7 @@ def _query_blocking(key: str, payload: bytes, connect: str, timeout_s: float) ->
     finally:
         session.close()  # type: ignore[no-untyped-call]  # zenoh stub
     if elapsed_s >= 0.9 * timeout_s:
-        raise MissionTimeoutError(
-            ReplyCode.TIMEOUT, f"no reply on {key} within {timeout_s:g} s"
-        )
+        raise MissionTimeoutError(ReplyCode.TIMEOUT, f"no reply on {key} within {timeout_s:g} s")
     raise MissionUnreachableError(ReplyCode.UNREACHABLE, f"no queryable answered on {key}")
 
 
@@ -165,19 +202,18 @@ async def request(
     body: dict[str, Any] = {
         "v": API_VERSION,
         "cmd": cmd,
-        **args,
+        "vehicle": vehicle,
+        **_json_compatible(args),
         "request_id": uuid.uuid4().hex,
     }
     if token is not None:
-        body = _sign(body, token)
-    payload = json.dumps(body).encode()  # NaN goes out as NaN, for the daemon to refuse
+        body = _sign(body, token, vehicle)
+    payload = json.dumps(body).encode()
     key = f"companion/{vehicle}/{cmd}"
     return await asyncio.to_thread(_query_blocking, key, payload, connect, timeout_s)
 
 
-async def _typed(
-    cmd: str, model: type[_R], args: dict[str, Any], common: dict[str, Any]
-) -> _R:
+async def _typed(cmd: str, model: type[_R], args: dict[str, Any], common: dict[str, Any]) -> _R:
     data = await request(cmd, args, **common)
     try:
         return model.model_validate(data)
@@ -276,4 +312,3 @@ def land_sync(**kwargs: Any) -> Reply:
 def status_sync(**kwargs: Any) -> StatusReply:
     """Blocking :func:`status`."""
     return asyncio.run(status(**kwargs))
-

@@ -5,16 +5,20 @@ Each command is a zenoh queryable ``companion/<vehicle>/<cmd>``, ``cmd`` one of 
 one UTF-8 JSON object of at most :data:`MAX_REQUEST_BYTES` bytes; the reply payload is one
 JSON object. Requests::
 
-    {"v": 1, "cmd": "takeoff", "alt_m": 1.5, "request_id": "…", "auth": {…}}
-    {"v": 1, "cmd": "drop", "mass_kg": 0.095, "dob": "hybrid", "method": null,
-     "request_id": "…", "auth": {…}}
+    {"v": 1, "cmd": "takeoff", "vehicle": "drone1", "alt_m": 1.5, "request_id": "…",
+     "auth": {"ts": 1767225600.1, "nonce": "…", "mac": "…"}}
+    {"v": 1, "cmd": "drop", "vehicle": "drone1", "mass_kg": 0.095, "dob": "hybrid",
+     "method": null, "request_id": "…", "auth": {…}}
     {"v": 1, "cmd": "goto", "x_m": 1.0, "y_m": 0.5, "alt_m": null, "request_id": "…"}
     {"v": 1, "cmd": "land", "request_id": "…"}
     {"v": 1, "cmd": "status", "request_id": "…"}
 
-``v`` (required) is the protocol version; ``request_id`` (optional, ≤ 64 chars) is echoed
-back; ``auth`` (optional) is the signature block of ``companion.daemon.auth`` and is checked
-by the daemon for commands that move the vehicle. Unknown fields are refused. Units: ``alt_m``
+``v`` (required) is the protocol version; ``vehicle`` (optional, sent by the mission client)
+must name the vehicle that serves the key, so a signed request cannot be redirected to
+another vehicle; ``request_id`` (optional, ≤ 64 chars) is echoed back; ``auth`` (optional) is
+the signature block of ``companion.daemon.auth`` (``{"ts", "nonce", "mac"}``, HMAC-SHA256 over
+the canonical JSON of the rest of the body) and is checked by the daemon for the commands that
+move the vehicle. Unknown fields are refused. Units: ``alt_m``
 metres above the takeoff point (z up), ``x_m``/``y_m`` metres in the mocap world frame,
 ``mass_kg`` kilograms. ``dob`` chooses the disturbance observer for this drop (``none``,
 ``standard``, ``hybrid``); ``method`` the learning-filter design (``paper``, ``weighted``,
@@ -122,6 +126,7 @@ class _Request(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     v: Literal[1] = Field(description="protocol version, must be 1")
+    vehicle: str | None = Field(default=None, max_length=64, description="target vehicle")
     request_id: str | None = Field(default=None, max_length=64, description="echoed back")
     auth: dict[str, Any] | None = Field(default=None, description="signature block")
 

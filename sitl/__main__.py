@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 import time
@@ -40,6 +41,7 @@ from companion.zenoh_session import DEFAULT_SITL_ZENOH_ENDPOINT, open_session
 from sitl.config import load_plant_config
 from sitl.faults import FaultInjector, dump_reply
 from sitl.mavlink_endpoint import MavlinkEndpoint
+from sitl.mavlink_messages import HOME_ALT_M
 from sitl.mocap_publisher import MocapPublisher
 from sitl.realtime import EventLog, RealtimeRunner, state_to_json
 from sitl.vehicle import SimVehicle
@@ -104,7 +106,7 @@ class _Services:
 
     def close(self) -> None:
         for queryable in self._queryables:
-            queryable.undeclare()
+            queryable.undeclare()  # type: ignore[no-untyped-call]
 
 
 def _safe_json(payload: bytes | None) -> Any:
@@ -130,9 +132,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:
         _log.error("%s", exc)
         return 2
-    vehicle = SimVehicle(plant=plant, autopilot=args.autopilot)
-    if args.hover_thrust_estimator:
-        _enable_hover_thrust_estimator(vehicle, args.autopilot)
+    vehicle = SimVehicle(plant, autopilot=args.autopilot, system_id=args.sysid,
+                         hover_thrust_estimator=args.hover_thrust_estimator,
+                         home_alt_amsl_m=HOME_ALT_M)
     faults = FaultInjector(seed=plant.seed if args.seed is None else args.seed)
     events = EventLog(args.events)
     try:
@@ -148,7 +150,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     mocap = MocapPublisher(session=session, subject=args.subject, faults=faults)
     runner = RealtimeRunner(vehicle=vehicle, endpoint=endpoint, mocap=mocap, events=events,
-                            physics_dt_s=vehicle.dt_s, tick_s=args.tick_ms / 1000.0)
+                            physics_dt_s=1.0 / plant.physics_rate_hz, tick_s=args.tick_ms / 1000.0)
     services = _Services(session=session, subject=args.subject, runner=runner, faults=faults,
                          events=events)
 
@@ -164,7 +166,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(
         f"SITL ready autopilot={args.autopilot} sysid={args.sysid} "
         f"api=127.0.0.1:{args.api_port} gcs=127.0.0.1:{args.gcs_port} "
-        f"zenoh={args.zenoh_listen} subject={args.subject} pid={_pid()}",
+        f"zenoh={args.zenoh_listen} subject={args.subject} pid={os.getpid()}",
         flush=True,
     )
     try:
@@ -177,21 +179,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         services.close()
         mocap.close()
         endpoint.close()
-        session.close()
+        session.close()  # type: ignore[no-untyped-call]
         events.close()
     return 0
 
 
-def _enable_hover_thrust_estimator(vehicle: SimVehicle, autopilot: str) -> None:
-    name = "MPC_USE_HTE" if autopilot == "px4" else "MOT_HOVER_LEARN"
-    if name in vehicle.params:
-        vehicle.params.set(name, 1.0 if autopilot == "px4" else 2.0)
-
-
-def _pid() -> int:
-    import os
-
-    return os.getpid()
 
 
 if __name__ == "__main__":

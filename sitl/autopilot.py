@@ -116,6 +116,7 @@ class AutopilotCore:
 
     def attitude_setpoint_output(self) -> tuple[float, float, float, float]:
         """Attitude (rad) and thrust (0..1) for an ATTITUDE setpoint in OFFBOARD."""
+        self.controller.reset()
         roll, pitch, yaw, thrust = self.att_sp
         return roll, pitch, yaw, thrust
 
@@ -247,7 +248,6 @@ class AutopilotCore:
             vel_ff, acc_ff = (NAN, NAN, 0.0), (0.0, 0.0, NAN)
         elif b == Behaviour.OFFBOARD:
             if self.sp_kind == SetpointKind.ATTITUDE:
-                self.controller.reset()
                 return self.attitude_setpoint_output()
             if self.sp_kind == SetpointKind.POSITION:
                 pos_sp, vel_ff, acc_ff = self.pos_sp, self.vel_sp, self.acc_sp
@@ -330,8 +330,6 @@ class AutopilotCore:
         p, v, a = pick(pos, 1), pick(vel, 8), pick(acc, 64)
         if not any(math.isfinite(c) for c in (*p, *v, *a)):
             return False
-        if type_mask & 512:  # force setpoint: not supported, treated as acceleration
-            pass
         self.pos_sp, self.vel_sp, self.acc_sp = p, v, a
         self.pos_sp_yaw = yaw_rad if not type_mask & 1024 else NAN
         self.sp_kind = SetpointKind.POSITION

@@ -14,7 +14,7 @@ i.e. ``thrust_to_weight`` is relative to the maximum take-off mass. A normalised
 
 >>> cfg = PlantConfig()
 >>> round(cfg.max_thrust_n, 2)
-30.21
+30.2
 >>> load_plant_config(None) == cfg
 True
 """
@@ -105,7 +105,8 @@ class PlantConfig(BaseModel):
     @property
     def max_thrust_n(self) -> float:
         """Total thrust of the four rotors at full command, N."""
-        return self.thrust_to_weight * (self.drone_mass_kg + self.payload_capacity_kg) * GRAVITY_M_S2
+        mtow_kg = self.drone_mass_kg + self.payload_capacity_kg
+        return self.thrust_to_weight * mtow_kg * GRAVITY_M_S2
 
 
 def _format_validation_error(exc: ValidationError, source: str) -> str:

@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import select
 import socket
 import struct
@@ -44,13 +43,14 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sitl.faults import FaultInjector  # noqa: E402
-from sitl.mavlink_messages import TelemetryBuilder  # noqa: E402
+from sitl.faults import FaultInjector
+from sitl.mavlink_messages import TelemetryBuilder
+from sitl.params import ParamStore
+from sitl.vehicle import VehicleState
 
 __all__ = ["LinkStats", "MavlinkEndpoint", "VehicleLike"]
 
@@ -72,21 +72,29 @@ _UDP_MAX_B = 65535
 class VehicleLike(Protocol):
     """The part of :class:`sitl.vehicle.SimVehicle` the endpoint uses."""
 
-    params: Any
+    @property
+    def params(self) -> ParamStore: ...
 
-    def handle_command_long(self, command: int, params: Sequence[float]) -> Any: ...
+    def handle_command_long(self, command: int, params: Sequence[float]) -> int: ...
 
-    def pop_command_acks(self) -> Any: ...
+    def pop_command_acks(self) -> list[tuple[int, int]]: ...
 
-    def set_attitude_target(self, **kwargs: Any) -> Any: ...
+    def set_attitude_target(self, *, q_wxyz: Sequence[float], thrust_norm: float,
+                            type_mask: int = 0) -> None: ...
 
-    def set_position_target_local_ned(self, **kwargs: Any) -> Any: ...
+    def set_position_target_local_ned(self, *, x_m: float = ..., y_m: float = ...,
+                                      z_m: float = ..., vx_m_s: float = ...,
+                                      vy_m_s: float = ..., vz_m_s: float = ...,
+                                      afx: float = ..., afy: float = ..., afz: float = ...,
+                                      yaw_rad: float = ..., type_mask: int = 0) -> None: ...
 
-    def receive_vision_pose(self, **kwargs: Any) -> Any: ...
+    def receive_vision_pose(self, *, x_ned_m: float, y_ned_m: float, z_ned_m: float,
+                            roll_rad: float = ..., pitch_rad: float = ...,
+                            yaw_rad: float = ..., usec: int = ...) -> None: ...
 
-    def state(self) -> Any: ...
+    def state(self) -> VehicleState: ...
 
-    def heartbeat_fields(self) -> Any: ...
+    def heartbeat_fields(self) -> tuple[int, int, int, int, int]: ...
 
 
 @dataclass
@@ -215,6 +223,7 @@ class MavlinkEndpoint:
         self._telemetry = TelemetryBuilder(autopilot=autopilot)
         self._byte_wise = autopilot == "px4"
         self._pending_acks: dict[int, tuple[_Link, int, int]] = {}
+        self._after_ack: list[int] = []
         self.counts: dict[str, int] = {}
         self._links = [
             self._open_link("api", host, api_port, 0),
@@ -289,6 +298,11 @@ class MavlinkEndpoint:
             link.flush_delayed(now_s)
 
     def _parse(self, link: _Link, data: bytes) -> None:
+        # Each UDP datagram holds whole frames: start every datagram with a fresh parser state,
+        # so a truncated or garbage datagram cannot swallow the next good one.
+        link.mav.buf = bytearray()
+        link.mav.buf_index = 0
+        link.mav.expected_length = mavlink.HEADER_LEN_V1 + 2
         try:
             messages = link.mav.parse_buffer(data) or []
         except Exception:  # robust_parsing should make this unreachable; never die on input
@@ -341,7 +355,7 @@ class MavlinkEndpoint:
         result = self._local_command(link, command, params)
         if result is None:
             try:
-                result = _result_of(self._vehicle.handle_command_long(command, params))
+                result = int(self._vehicle.handle_command_long(command, params))
             except Exception:
                 _log.exception("vehicle failed on command %d %s", command, params)
                 result = _RESULT_FAILED
@@ -350,14 +364,16 @@ class MavlinkEndpoint:
                         "name": _command_name(command), "params": _json_floats(params),
                         "result": result, "result_name": _result_name(result)})
         self._ack(link, command, result, src)
+        for msg_id in self._after_ack:  # requested messages follow the ACK, as PX4 does
+            self._send_message(link, msg_id, self._vehicle.state())
+        self._after_ack.clear()
 
     def _ack(self, link: _Link, command: int, result: int, src: tuple[int, int]) -> None:
         link.mav.command_ack_send(command, result, 0, 0, src[0], src[1])
 
     def _send_deferred_acks(self) -> None:
-        acks = self._vehicle.pop_command_acks() or ()
-        for item in acks:
-            command, result = _ack_of(item)
+        acks = self._vehicle.pop_command_acks()
+        for command, result in acks:
             link, sysid, compid = self._pending_acks.get(command, (self._links[0], 0, 0))
             self._ack(link, command, result, (sysid, compid))
             self._emit({"kind": "command_ack", "link": link.name, "command": command,
@@ -379,10 +395,10 @@ class MavlinkEndpoint:
             msg_id = _as_int(params[0])
             if msg_id is None or not self._can_send(msg_id):
                 return _RESULT_UNSUPPORTED
-            self._send_message(link, msg_id, self._vehicle.state())
+            self._after_ack.append(msg_id)
             return _RESULT_ACCEPTED
         if command == _CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self._send_message(link, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, None)
+            self._after_ack.append(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
             return _RESULT_ACCEPTED
         return None
 
@@ -407,7 +423,7 @@ class MavlinkEndpoint:
     def _can_send(self, msg_id: int) -> bool:
         return self._telemetry.can_build(msg_id)
 
-    def _send_message(self, link: _Link, msg_id: int, state: Any) -> None:
+    def _send_message(self, link: _Link, msg_id: int, state: VehicleState) -> None:
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             msg = self._telemetry.heartbeat(link.mav, self._vehicle.heartbeat_fields())
         else:
@@ -461,48 +477,44 @@ class MavlinkEndpoint:
     def _on_set_attitude_target(self, link: _Link, msg: Any) -> None:
         self._count("set_attitude_target")
         self._vehicle.set_attitude_target(
+            q_wxyz=tuple(float(v) for v in msg.q),
+            thrust_norm=float(msg.thrust),
             type_mask=int(msg.type_mask),
-            q=tuple(float(v) for v in msg.q),
-            body_rates_rad_s=(float(msg.body_roll_rate), float(msg.body_pitch_rate),
-                              float(msg.body_yaw_rate)),
-            thrust=float(msg.thrust),
         )
 
     def _on_set_position_target_local_ned(self, link: _Link, msg: Any) -> None:
+        if int(msg.coordinate_frame) != mavlink.MAV_FRAME_LOCAL_NED:
+            self._count("set_position_target_local_ned_bad_frame")
+            return
         self._count("set_position_target_local_ned")
         self._vehicle.set_position_target_local_ned(
-            type_mask=int(msg.type_mask),
-            coordinate_frame=int(msg.coordinate_frame),
-            position_ned_m=(float(msg.x), float(msg.y), float(msg.z)),
-            velocity_ned_m_s=(float(msg.vx), float(msg.vy), float(msg.vz)),
-            accel_ned_m_s2=(float(msg.afx), float(msg.afy), float(msg.afz)),
-            yaw_rad=float(msg.yaw),
-            yaw_rate_rad_s=float(msg.yaw_rate),
+            x_m=float(msg.x), y_m=float(msg.y), z_m=float(msg.z),
+            vx_m_s=float(msg.vx), vy_m_s=float(msg.vy), vz_m_s=float(msg.vz),
+            afx=float(msg.afx), afy=float(msg.afy), afz=float(msg.afz),
+            yaw_rad=float(msg.yaw), type_mask=int(msg.type_mask),
         )
 
     def _on_vision_position_estimate(self, link: _Link, msg: Any) -> None:
         self._count("vision_position_estimate")
         self._vehicle.receive_vision_pose(
-            t_us=int(msg.usec),
-            position_ned_m=(float(msg.x), float(msg.y), float(msg.z)),
-            euler_rad=(float(msg.roll), float(msg.pitch), float(msg.yaw)),
-            q=None,
+            x_ned_m=float(msg.x), y_ned_m=float(msg.y), z_ned_m=float(msg.z),
+            roll_rad=float(msg.roll), pitch_rad=float(msg.pitch), yaw_rad=float(msg.yaw),
+            usec=int(msg.usec),
         )
 
     def _on_odometry(self, link: _Link, msg: Any) -> None:
         self._count("odometry")
+        roll_rad, pitch_rad, yaw_rad = _euler(*(float(v) for v in msg.q))
         self._vehicle.receive_vision_pose(
-            t_us=int(msg.time_usec),
-            position_ned_m=(float(msg.x), float(msg.y), float(msg.z)),
-            euler_rad=None,
-            q=tuple(float(v) for v in msg.q),
+            x_ned_m=float(msg.x), y_ned_m=float(msg.y), z_ned_m=float(msg.z),
+            roll_rad=roll_rad, pitch_rad=pitch_rad, yaw_rad=yaw_rad, usec=int(msg.time_usec),
         )
 
     def _on_timesync(self, link: _Link, msg: Any) -> None:
         if msg.tc1 == 0:
             link.mav.timesync_send(time.monotonic_ns(), msg.ts1)
 
-    _handlers: dict[str, Callable[[MavlinkEndpoint, _Link, Any], None]] = {
+    _handlers: ClassVar[dict[str, Callable[[MavlinkEndpoint, _Link, Any], None]]] = {
         "COMMAND_LONG": _on_command_long,
         "COMMAND_INT": _on_command_int,
         "PARAM_REQUEST_LIST": _on_param_request_list,
@@ -539,22 +551,12 @@ def _json_floats(values: Iterable[float]) -> list[float | None]:
     return [_json_float(v) for v in values]
 
 
-def _result_of(raw: Any) -> int:
-    """The MAV_RESULT of whatever ``handle_command_long`` returned."""
-    if isinstance(raw, int):
-        return raw
-    for name in ("result", "mav_result"):
-        if hasattr(raw, name):
-            return int(getattr(raw, name))
-    if isinstance(raw, tuple | list) and raw:
-        return _result_of(raw[0])
-    raise TypeError(f"cannot read a MAV_RESULT from {raw!r}")
-
-
-def _ack_of(item: Any) -> tuple[int, int]:
-    if isinstance(item, tuple | list):
-        return int(item[0]), int(item[1])
-    return int(item.command), int(item.result)
+def _euler(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """Quaternion (w first) to ZYX Euler angles, rad; NaN in gives NaN out."""
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
 
 
 def _command_name(command: int) -> str:

@@ -8,13 +8,13 @@ global position is a flat-earth projection of the local NED position around a fi
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections.abc import Callable
 from typing import Any
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sitl.vehicle import VehicleState
 
 __all__ = ["HOME_ALT_M", "HOME_LAT_DEG", "HOME_LON_DEG", "TelemetryBuilder"]
 
@@ -56,8 +56,8 @@ _PX4_VERSION = (1 << 24) | (16 << 16) | (0 << 8) | 255
 _ARDUPILOT_VERSION = (4 << 24) | (5 << 16) | (7 << 8) | 255
 
 
-def _ms(state: Any) -> int:
-    return int(state.t_s * 1000.0) & 0xFFFFFFFF
+def _ms(state: VehicleState) -> int:
+    return int(state.time_s * 1000.0) & 0xFFFFFFFF
 
 
 class TelemetryBuilder:
@@ -70,7 +70,7 @@ class TelemetryBuilder:
         if autopilot == "ardupilot":
             encode = mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
         self._capabilities = _CAPABILITIES | encode
-        self._builders: dict[int, Callable[[Any, Any], Any]] = {
+        self._builders: dict[int, Callable[[Any, VehicleState], Any]] = {
             mavlink.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
             mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._extended_sys_state,
             mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._local_position_ned,
@@ -85,73 +85,59 @@ class TelemetryBuilder:
         """Whether :meth:`build` (or the heartbeat) knows ``msg_id``."""
         return msg_id in self._builders or msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT
 
-    def build(self, mav: Any, msg_id: int, state: Any) -> Any:
+    def build(self, mav: Any, msg_id: int, state: VehicleState) -> Any:
         """The message ``msg_id`` for ``state`` (encoded with ``mav``), or ``None``."""
         builder = self._builders.get(msg_id)
         return builder(mav, state) if builder is not None else None
 
-    def heartbeat(self, mav: Any, fields: Any) -> Any:
-        """HEARTBEAT from ``SimVehicle.heartbeat_fields()``."""
-        autopilot = (
-            mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
-            if self._autopilot == "ardupilot"
-            else mavlink.MAV_AUTOPILOT_PX4
-        )
-        return mav.heartbeat_encode(
-            mavlink.MAV_TYPE_QUADROTOR,
-            autopilot,
-            int(fields.base_mode),
-            int(fields.custom_mode),
-            int(fields.system_status),
-        )
+    def heartbeat(self, mav: Any, fields: tuple[int, int, int, int, int]) -> Any:
+        """HEARTBEAT from ``SimVehicle.heartbeat_fields()`` (type, autopilot, modes, status)."""
+        mav_type, autopilot, base_mode, custom_mode, system_status = fields
+        return mav.heartbeat_encode(mav_type, autopilot, base_mode, custom_mode, system_status)
 
-    def _sys_status(self, mav: Any, state: Any) -> Any:
-        voltage_mv = int(getattr(state, "battery_voltage_v", 16.0) * 1000.0)
+    def _sys_status(self, mav: Any, state: VehicleState) -> Any:
+        voltage_mv = min(int(state.battery_voltage_v * 1000.0), 65534)
         return mav.sys_status_encode(
             _SENSORS, _SENSORS, _SENSORS, 150, voltage_mv, -1, 100, 0, 0, 0, 0, 0, 0
         )
 
-    def _extended_sys_state(self, mav: Any, state: Any) -> Any:
+    def _extended_sys_state(self, mav: Any, state: VehicleState) -> Any:
         return mav.extended_sys_state_encode(
             mavlink.MAV_VTOL_STATE_UNDEFINED, int(state.landed_state)
         )
 
-    def _local_position_ned(self, mav: Any, state: Any) -> Any:
+    def _local_position_ned(self, mav: Any, state: VehicleState) -> Any:
         return mav.local_position_ned_encode(
-            _ms(state),
-            state.x_ned_m,
-            state.y_ned_m,
-            state.z_ned_m,
-            state.vx_ned_m_s,
-            state.vy_ned_m_s,
-            state.vz_ned_m_s,
+            _ms(state), *state.position_ned_m, *state.velocity_ned_m_s
         )
 
-    def _attitude_quaternion(self, mav: Any, state: Any) -> Any:
-        qw, qx, qy, qz = _quaternion(state.roll_rad, state.pitch_rad, state.yaw_rad)
+    def _attitude_quaternion(self, mav: Any, state: VehicleState) -> Any:
+        qw, qx, qy, qz = state.q_wxyz
         return mav.attitude_quaternion_encode(_ms(state), qw, qx, qy, qz, 0.0, 0.0, 0.0)
 
-    def _attitude(self, mav: Any, state: Any) -> Any:
+    def _attitude(self, mav: Any, state: VehicleState) -> Any:
         return mav.attitude_encode(
             _ms(state), state.roll_rad, state.pitch_rad, state.yaw_rad, 0.0, 0.0, 0.0
         )
 
-    def _global_position_int(self, mav: Any, state: Any) -> Any:
-        lat_deg, lon_deg = _project(state.x_ned_m, state.y_ned_m)
+    def _global_position_int(self, mav: Any, state: VehicleState) -> Any:
+        north_m, east_m, down_m = state.position_ned_m
+        vn, ve, vd = state.velocity_ned_m_s
+        lat_deg, lon_deg = _project(north_m, east_m)
         heading_cdeg = int(math.degrees(state.yaw_rad) % 360.0 * 100.0)
         return mav.global_position_int_encode(
             _ms(state),
             int(lat_deg * 1e7),
             int(lon_deg * 1e7),
-            int((HOME_ALT_M - state.z_ned_m) * 1000.0),
-            int(-state.z_ned_m * 1000.0),
-            int(state.vx_ned_m_s * 100.0),
-            int(state.vy_ned_m_s * 100.0),
-            int(state.vz_ned_m_s * 100.0),
+            int((HOME_ALT_M - down_m) * 1000.0),
+            int(-down_m * 1000.0),
+            int(vn * 100.0),
+            int(ve * 100.0),
+            int(vd * 100.0),
             heading_cdeg,
         )
 
-    def _home_position(self, mav: Any, state: Any) -> Any:
+    def _home_position(self, mav: Any, state: VehicleState) -> Any:
         return mav.home_position_encode(
             int(HOME_LAT_DEG * 1e7),
             int(HOME_LON_DEG * 1e7),
@@ -166,7 +152,7 @@ class TelemetryBuilder:
             (time.monotonic_ns() - self._boot_ns) // 1000,
         )
 
-    def _autopilot_version(self, mav: Any, state: Any) -> Any:
+    def _autopilot_version(self, mav: Any, state: VehicleState) -> Any:
         version = _ARDUPILOT_VERSION if self._autopilot == "ardupilot" else _PX4_VERSION
         return mav.autopilot_version_encode(
             self._capabilities,
@@ -181,19 +167,6 @@ class TelemetryBuilder:
             0,
             0x5117,
         )
-
-
-def _quaternion(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, ...]:
-    """ZYX Euler angles to a body-to-NED quaternion (w, x, y, z)."""
-    cr, sr = math.cos(roll_rad / 2.0), math.sin(roll_rad / 2.0)
-    cp, sp = math.cos(pitch_rad / 2.0), math.sin(pitch_rad / 2.0)
-    cy, sy = math.cos(yaw_rad / 2.0), math.sin(yaw_rad / 2.0)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
 
 
 def _project(north_m: float, east_m: float) -> tuple[float, float]:

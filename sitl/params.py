@@ -83,7 +83,7 @@ _ARDUPILOT: tuple[tuple[str, float, int, float, float], ...] = (
     ("PSC_VELXY_D", 0.5, _R, 0.0, 1.0),
     ("PSC_VELZ_P", 5.0, _R, 1.0, 8.0),
     ("PSC_VELZ_I", 1.0, _R, 0.0, 10.0),  # lumps PSC_ACCZ_I's integral action (documented)
-    ("MOT_THST_HOVER", 0.35, _R, 0.125, 0.6875),  # normalised
+    ("MOT_THST_HOVER", 0.5, _R, 0.125, 0.6875),  # normalised; as learned+saved (fw default 0.35)
     ("MOT_HOVER_LEARN", 2, _I, 0.0, 2.0),  # 0 off, 1 learn, 2 learn and save
     ("MOT_SPIN_MIN", 0.15, _R, 0.0, 0.3),  # normalised
     ("MOT_SPIN_MAX", 0.95, _R, 0.9, 1.0),

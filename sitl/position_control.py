@@ -18,8 +18,8 @@ Output: attitude setpoint (roll, pitch, yaw in rad) and normalised collective th
 >>> out = pc.update(pos=(0.0, 0.0, -1.0), vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0),
 ...                 pos_sp=(0.0, 0.0, -1.0), vel_ff=(NAN, NAN, NAN), acc_ff=(NAN, NAN, NAN),
 ...                 yaw_sp=0.0, hover_thrust=0.5, dt_s=0.01)
->>> round(out.thrust_norm, 6), round(out.roll_rad, 6), round(out.pitch_rad, 6)
-(0.5, 0.0, 0.0)
+>>> round(out.thrust_norm, 6), abs(out.roll_rad) < 1e-12, abs(out.pitch_rad) < 1e-12
+(0.5, True, True)
 """
 
 from __future__ import annotations

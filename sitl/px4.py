@@ -25,7 +25,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from sitl import mav
-from sitl.autopilot import AutopilotCore, Behaviour, SetpointKind
+from sitl.autopilot import AutopilotCore, Behaviour
 from sitl.params import ParamStore
 from sitl.plant import QuadPlant
 from sitl.position_control import PositionGains
@@ -62,7 +62,7 @@ class Px4Autopilot(AutopilotCore):
             params.set("MPC_USE_HTE", 1)
         super().__init__(plant, params, events=events, use_hover_estimator=use_hover_estimator)
         self.home_alt_amsl_m = home_alt_amsl_m
-        self.gripper_released = not plant.payload_attached and plant.cfg.payload_mass_kg > 0.0
+        self.gripper_released = False  # hook closed at boot (with or without a payload)
         self.gripper_busy_until_s: float | None = None
         self.flew_since_arm = False
         self.set_mode("hold", Behaviour.HOLD)
@@ -264,10 +264,3 @@ class Px4Autopilot(AutopilotCore):
                 self.schedule_release("DO_SET_ACTUATOR")
         return mav.MAV_RESULT_ACCEPTED
 
-    # ---------------------------------------------------------------- offboard attitude
-    def attitude_setpoint_output(self) -> tuple[float, float, float, float]:
-        roll, pitch, yaw, thrust = self.att_sp
-        return roll, pitch, yaw, thrust
-
-
-__all__ += ["SetpointKind"]

@@ -41,9 +41,11 @@ _log = logging.getLogger(__name__)
 
 
 class _Vehicle(Protocol):
-    def step(self, dt_s: float) -> Any: ...
+    events: list[dict[str, Any]]
 
-    def mocap_poses(self) -> list[Pose]: ...
+    def step(self, dt_s: float) -> None: ...
+
+    def mocap_poses(self, *, epoch_offset_us: int | None = None) -> list[Pose]: ...
 
     def state(self) -> Any: ...
 
@@ -145,6 +147,8 @@ class RealtimeRunner:
     def run(self) -> None:
         """Run until :meth:`stop`; returns after writing the final counts."""
         start_s = time.monotonic()
+        # Pose.t_us is Unix-epoch µs: the epoch instant of sim time 0, moved on by dropped lag.
+        epoch_offset_us = time.time_ns() // 1000 - round(self.sim_time_s * 1e6)
         next_tick_s = start_s
         while not self.stop_event.is_set():
             now_s = time.monotonic()
@@ -154,6 +158,7 @@ class RealtimeRunner:
                 _log.warning("real-time loop %.3f s behind; dropping the lag", lag_s)
                 self.overruns += 1
                 start_s += lag_s - self._dt_s
+                epoch_offset_us += round((lag_s - self._dt_s) * 1e6)
                 due = 1
             with self.lock:
                 if due > 0:
@@ -161,7 +166,7 @@ class RealtimeRunner:
                     self._steps += due
                     self.events.sim_time_s = self.sim_time_s
                 self.endpoint.poll(now_s)
-                poses = self.vehicle.mocap_poses()
+                poses = self.vehicle.mocap_poses(epoch_offset_us=epoch_offset_us)
                 if self.mocap is not None:
                     self.mocap.publish(poses, now_s=now_s)
                 self._drain_vehicle_events()
@@ -178,13 +183,13 @@ class RealtimeRunner:
         self._write_counts()
 
     def _drain_vehicle_events(self) -> None:
-        events = getattr(self.vehicle, "events", None)
-        if not events:
+        events = self.vehicle.events
+        if len(events) == self._events_seen:
             return
         new = events[self._events_seen :]
         self._events_seen = len(events)
         for event in new:
-            self.events.write("vehicle", event if isinstance(event, dict) else {"event": event})
+            self.events.write("vehicle", event)
 
     def _write_counts(self) -> None:
         counts = dict(self.endpoint.counts)

@@ -142,7 +142,7 @@ def _wait_ready(proc: subprocess.Popen[str], timeout_s: float) -> str:
     thread.start()
     thread.join(timeout_s)
     if not result:
-        raise SitlStartError("SITL did not print its ready line within %.0f s" % timeout_s)
+        raise SitlStartError(f"SITL did not print its ready line within {timeout_s:.0f} s")
     return result[0]
 
 

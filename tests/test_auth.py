@@ -35,7 +35,13 @@ from companion.zenoh_session import session_config
 TOKEN = b"drone1-token-0123456789abcdef-XYZ"
 OTHER_TOKEN = b"drone2-token-0123456789abcdef-XYZ"
 NOW_S = 1_767_225_600.0
-BODY: dict[str, Any] = {"vehicle": "drone1", "command": "drop", "dob": "hybrid", "alt_m": 1.5}
+BODY: dict[str, Any] = {
+    "v": 1,
+    "cmd": "drop",
+    "mass_kg": 0.095,
+    "dob": "hybrid",
+    "request_id": "r1",
+}
 EXAMPLE = Path(__file__).resolve().parents[1] / "docs" / "zenoh-tls-example.json5"
 
 
@@ -78,7 +84,7 @@ def test_load_token_accepts_owner_read_only(tmp_path: Path) -> None:
 @pytest.mark.parametrize("content", [b"", b"  \n\t\n", b"short\n"])
 def test_load_token_refuses_empty_or_short(tmp_path: Path, content: bytes) -> None:
     """An empty (or whitespace-only, or too short) token file is refused."""
-    with pytest.raises(TokenFileError, match="empty|at least"):
+    with pytest.raises(TokenFileError, match=r"empty|at least"):
         load_token(_token_file(tmp_path, content=content))
 
 
@@ -123,7 +129,7 @@ def test_secret_is_redacted() -> None:
     import pickle
 
     s = Secret(TOKEN)
-    for text in (repr(s), str(s), f"{s}", f"{s!r}", "%s" % s, repr([s])):
+    for text in (repr(s), str(s), f"{s}", f"{s!r}", f"{s:>40}", format(s), repr([s])):
         assert TOKEN.decode() not in text
         assert "redacted" in text
     assert s.reveal() == TOKEN
@@ -169,17 +175,22 @@ def test_sign_request_adds_auth_and_keeps_body() -> None:
 
 
 def test_sign_request_mac_matches_independent_hmac() -> None:
-    """The MAC is HMAC-SHA256 over canonical {"body", "nonce", "ts"}, checked with hmac directly."""
+    """The MAC is HMAC-SHA256 over canonical {"body", "nonce", "ts"[, "vehicle"]}, checked with
+    hmac directly."""
     import hashlib
     import hmac
 
-    signed = sign_request(BODY, TOKEN, now_s=NOW_S, nonce="abcdefghijklmnop")
-    message = json.dumps(
-        {"body": BODY, "nonce": "abcdefghijklmnop", "ts": NOW_S},
-        sort_keys=True,
-        separators=(",", ":"),
-    ).encode()
-    assert signed["auth"]["mac"] == hmac.new(TOKEN, message, hashlib.sha256).hexdigest()
+    def reference(envelope: dict[str, Any]) -> str:
+        message = json.dumps(envelope, sort_keys=True, separators=(",", ":")).encode()
+        return hmac.new(TOKEN, message, hashlib.sha256).hexdigest()
+
+    nonce = "abcdefghijklmnop"
+    signed = sign_request(BODY, TOKEN, now_s=NOW_S, nonce=nonce)
+    assert signed["auth"]["mac"] == reference({"body": BODY, "nonce": nonce, "ts": NOW_S})
+    bound = sign_request(BODY, TOKEN, vehicle="drone1", now_s=NOW_S, nonce=nonce)
+    assert bound["auth"]["mac"] == reference(
+        {"body": BODY, "nonce": nonce, "ts": NOW_S, "vehicle": "drone1"}
+    )
 
 
 def test_sign_request_random_nonces_differ() -> None:
@@ -227,7 +238,7 @@ def test_authenticator_refuses_tampered_body() -> None:
     """Changing any signed field (vehicle, command, parameters) after signing is 'bad_token'."""
     check = RequestAuthenticator(TOKEN, clock=FakeClock())
     signed = sign_request(BODY, TOKEN, now_s=NOW_S)
-    for change in ({"vehicle": "drone2"}, {"command": "land"}, {"alt_m": 3.0}, {"extra": 1}):
+    for change in ({"cmd": "land"}, {"mass_kg": 0.5}, {"dob": "none"}, {"extra": 1}):
         assert check({**signed, **change}) == REFUSAL_BAD_TOKEN, change
     tampered_ts = {**signed, "auth": {**signed["auth"], "ts": NOW_S + 1.0}}
     assert check(tampered_ts) == REFUSAL_BAD_TOKEN
@@ -237,13 +248,17 @@ def test_authenticator_refuses_tampered_body() -> None:
     assert check(signed) is None
 
 
-def test_authenticator_refuses_other_vehicle() -> None:
-    """With vehicle= set, a body naming another vehicle is refused even if correctly signed."""
+def test_authenticator_binds_vehicle_name() -> None:
+    """The vehicle name is part of the MAC: a request signed for drone2 (or for no vehicle) fails
+    on drone1 even with the same token; a body naming another vehicle is refused too."""
     check = RequestAuthenticator(TOKEN, vehicle="drone1", clock=FakeClock())
-    assert check(sign_request({**BODY, "vehicle": "drone2"}, TOKEN, now_s=NOW_S)) == (
-        REFUSAL_BAD_TOKEN
-    )
-    assert check(sign_request(BODY, TOKEN, now_s=NOW_S)) is None
+    assert check(sign_request(BODY, TOKEN, vehicle="drone2", now_s=NOW_S)) == REFUSAL_BAD_TOKEN
+    assert check(sign_request(BODY, TOKEN, now_s=NOW_S)) == REFUSAL_BAD_TOKEN
+    other = sign_request({**BODY, "vehicle": "drone2"}, TOKEN, vehicle="drone1", now_s=NOW_S)
+    assert check(other) == REFUSAL_BAD_TOKEN
+    assert check(sign_request(BODY, TOKEN, vehicle="drone1", now_s=NOW_S)) is None
+    unbound = RequestAuthenticator(TOKEN, clock=FakeClock())
+    assert unbound(sign_request(BODY, TOKEN, vehicle="drone1", now_s=NOW_S)) == REFUSAL_BAD_TOKEN
 
 
 def test_authenticator_refuses_replayed_request() -> None:
@@ -300,7 +315,7 @@ def test_authenticator_refuses_unserialisable_body() -> None:
     """A body without a canonical JSON form (NaN) is 'malformed', not an exception."""
     check = RequestAuthenticator(TOKEN, clock=FakeClock())
     signed = sign_request(BODY, TOKEN, now_s=NOW_S)
-    assert check({**signed, "alt_m": float("nan")}) == REFUSAL_MALFORMED
+    assert check({**signed, "mass_kg": float("nan")}) == REFUSAL_MALFORMED
     assert check(["not", "a", "dict"]) == REFUSAL_MALFORMED  # type: ignore[arg-type]
 
 
@@ -344,14 +359,14 @@ def test_token_never_in_repr_or_logs(tmp_path: Path, caplog: pytest.LogCaptureFi
     caplog.set_level(logging.DEBUG)
     token = load_token(_token_file(tmp_path))
     check = RequestAuthenticator(token, vehicle="drone1", clock=FakeClock())
-    signed = sign_request(BODY, token, now_s=NOW_S)
+    signed = sign_request(BODY, token, vehicle="drone1", now_s=NOW_S)
     outcomes = [
         check(signed),
         check(signed),
         check(dict(BODY)),
-        check(sign_request(BODY, OTHER_TOKEN, now_s=NOW_S)),
-        check(sign_request(BODY, token, now_s=NOW_S - 100.0)),
-        check({**signed, "alt_m": float("nan")}),
+        check(sign_request(BODY, OTHER_TOKEN, vehicle="drone1", now_s=NOW_S)),
+        check(sign_request(BODY, token, vehicle="drone1", now_s=NOW_S - 100.0)),
+        check({**signed, "mass_kg": float("nan")}),
     ]
     assert outcomes == [
         None,
@@ -380,7 +395,7 @@ def test_zenoh_tls_example_parses_with_zenoh() -> None:
     assert acl["enabled"] is True
     assert acl["default_permission"] == "deny"
     listen = json.loads(conf.get_json("listen/endpoints"))
-    assert all(e.startswith("tls/") or e.startswith("tcp/127.0.0.1:") for e in listen)
+    assert all(e.startswith(("tls/", "tcp/127.0.0.1:")) for e in listen)
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
 
 
@@ -519,3 +534,27 @@ def test_zenoh_tls_example_mtls_and_acl(pki: Path, tls_vehicle: tuple[int, int])
         assert _replies(local, "companion/drone1/status", for_s=5.0) == [b'{"accepted": true}']
     finally:
         local.close()
+
+
+def test_deployment_doc_toml_matches_example() -> None:
+    """The companion.toml snippet in docs/deployment.md configures zenoh exactly like the
+    example json5 (endpoints, TLS block and access control)."""
+    import re
+    import tomllib
+
+    doc = (EXAMPLE.parent / "deployment.md").read_text()
+    blocks = [b for b in re.findall(r"```toml\n(.*?)```", doc, re.S) if "[zenoh.extra" in b]
+    assert len(blocks) == 1
+    zen = tomllib.loads(blocks[0])["zenoh"]
+    from_toml = session_config(
+        listen=zen["listen"], connect=zen["connect"], extra_json5=zen["extra"]
+    )
+    example = zenoh.Config.from_file(str(EXAMPLE))
+    for path in (
+        "listen/endpoints",
+        "connect/endpoints",
+        "transport/link/tls",
+        "access_control",
+        "scouting/multicast/enabled",
+    ):
+        assert json.loads(from_toml.get_json(path)) == json.loads(example.get_json(path)), path

@@ -13,6 +13,7 @@ from companion.daemon.dob_design import (
     design_for_mode,
     load_design_file,
 )
+from companion.metrics import compute_drop_metrics
 
 G = 9.80665
 DT = 0.01
@@ -55,8 +56,9 @@ def _fly(dob: str, *, drop_at_s: float = 3.0, noise_m: float = 0.0005, seed: int
             break
         plant.step(out.setpoint.thrust_norm)
     w = law.drop_window()
-    e = w.z_m - w.z_ref_m
-    return law, outs, float(np.sqrt(np.sum(e**2))), float(np.max(np.abs(e)))
+    assert law.drop_t0_s is not None
+    m = compute_drop_metrics(w.t_s, w.z_m, w.z_ref_m, law.drop_t0_s)
+    return law, outs, m.l2_m, m.max_dev_m
 
 
 def test_control_law_hover_holds() -> None:
@@ -72,7 +74,9 @@ def test_control_law_standard_beats_none() -> None:
     """A 0.095 kg drop: the standard DOB's L2 and max deviation are well below no-DOB."""
     law_n, _, l2_none, max_none = _fly("none")
     _, _, l2_std, max_std = _fly("standard")
-    assert law_n.drop_window().z_m.size == 770  # 7.7 s at 100 Hz
+    w = law_n.drop_window()  # the sample at or before the release, then 7.7 s at 100 Hz
+    assert w.z_m.size == 770  # release right after the sample at t0
+    assert w.t_s[0] <= law_n.drop_t0_s < w.t_s[1]
     assert l2_std < 0.5 * l2_none
     assert max_std < max_none
 
@@ -170,3 +174,68 @@ def test_control_law_design_file_roundtrip(tmp_path) -> None:  # type: ignore[no
     assert load_design_file(f, "position") is None
     assert design_for_mode("position", hover_thrust=0.5, design_file=f).source == "paper-eq34"
     assert loaded.source.startswith("file:")
+
+
+def _q_from_euler_deg(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    r, p, y = (np.radians(a) / 2.0 for a in (roll, pitch, yaw))
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return (
+        float(cr * cp * cy + sr * sp * sy),
+        float(sr * cp * cy - cr * sp * sy),
+        float(cr * sp * cy + sr * cp * sy),
+        float(cr * cp * sy - sr * sp * cy),
+    )
+
+
+def _sim_drop(dob: str, mode: str = "thrust") -> float:
+    """Take off with the emulated PX4, engage offboard under the ControlLaw, drop, → L2 (m)."""
+    from sitl.config import PlantConfig
+    from sitl.vehicle import SimVehicle
+
+    v = SimVehicle(PlantConfig(payload_mass_kg=0.095), autopilot="px4")
+    v.handle_command_long(400, [1, 0, 0, 0, 0, 0, 0])
+    v.handle_command_long(22, [0, 0, 0, 0, 0, 0, 1.0])
+    v.step(10.0)
+    hover = float(v.params.get("MPC_THR_HOVER"))
+    cfg = CompanionConfig(control=ControlConfig(mode=mode))  # type: ignore[arg-type]
+    law = ControlLaw(cfg, design_for_mode(mode, hover_thrust=hover), hover_thrust=hover)  # type: ignore[arg-type]
+    v.mocap_poses()
+    poses = []
+    while not poses:
+        v.step(DT)
+        poses = v.mocap_poses()
+    p = poses[-1]
+    law.set_reference(z_ref_m=1.0, x_m=p.x_m, y_m=p.y_m, yaw_deg=0.0)
+    law.engage(z_m=p.z_m, xy_m=(p.x_m, p.y_m), thrust_norm=hover)
+    k = 0
+    while not law.drop_window_done and k < 3000:
+        for p in v.mocap_poses():
+            out = law.step(p.z_m, (p.x_m, p.y_m), v.time_s)
+            sp = out.setpoint
+            if mode == "thrust":
+                q = _q_from_euler_deg(sp.roll_deg, sp.pitch_deg, sp.yaw_deg)
+                v.set_attitude_target(q_wxyz=q, thrust_norm=sp.thrust_norm)
+            else:
+                v.set_position_target_local_ned(
+                    x_m=sp.x_ned_m, y_m=sp.y_ned_m, z_m=sp.z_ned_m, yaw_rad=0.0, type_mask=0
+                )
+            if k == 20:
+                v.handle_command_long(176, [129, 6, 0, 0, 0, 0, 0])  # offboard
+            if k == 500:
+                law.begin_drop(None, dob, v.time_s)  # type: ignore[arg-type]
+                v.handle_command_long(211, [1, 0, 0, 0, 0, 0, 0])  # release
+            k += 1
+        v.step(DT)
+    assert v.state().flight_mode == "offboard"
+    w = law.drop_window()
+    assert law.drop_t0_s is not None
+    return compute_drop_metrics(w.t_s, w.z_m, w.z_ref_m, law.drop_t0_s).l2_m
+
+
+@pytest.mark.parametrize("mode", ["thrust", "position"])
+def test_control_law_simvehicle_drop_standard_beats_none(mode: str) -> None:
+    """In-process SimVehicle (PX4 flavour), faster than real time: a 0.095 kg drop under the
+    standard DOB has a smaller L2 deviation than without a DOB."""
+    l2_none = _sim_drop("none", mode)
+    l2_std = _sim_drop("standard", mode)
+    assert l2_std < l2_none

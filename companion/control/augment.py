@@ -100,8 +100,16 @@ def _simulate(
         xc = sc.A @ xc + sc.B[:, 0] * e
         xm = sm.A @ xm + sm.B[:, 0] * z
         xq = sq.A @ xq + sq.B[:, 0] * u2
-        for key, val in (("z", z), ("e", e), ("u1", u1), ("u2", u2), ("m", mk), ("q", qk),
-                         ("d_hat_o", mk - qk), ("d_hat", d_hat)):
+        for key, val in (
+            ("z", z),
+            ("e", e),
+            ("u1", u1),
+            ("u2", u2),
+            ("m", mk),
+            ("q", qk),
+            ("d_hat_o", mk - qk),
+            ("d_hat", d_hat),
+        ):
             out[key][k] = val
     return out
 
@@ -121,8 +129,13 @@ def simulate_simulated_system(
     """
     r = _simulate(p_hat, c, m, q, d_p, None, z_r)
     return {
-        "z_p": r["z"], "e_p": r["e"], "u_p1": r["u1"], "u_p2": r["u2"],
-        "m_p": r["m"], "q_p": r["q"], "d_hat_p": r["d_hat_o"],
+        "z_p": r["z"],
+        "e_p": r["e"],
+        "u_p1": r["u1"],
+        "u_p2": r["u2"],
+        "m_p": r["m"],
+        "q_p": r["q"],
+        "d_hat_p": r["d_hat_o"],
     }
 
 
@@ -141,8 +154,14 @@ def simulate_actual_system(
     """
     r = _simulate(p, c, m, q, d_a, d_l, z_r)
     return {
-        "z_a": r["z"], "e_a": r["e"], "u_a1": r["u1"], "u_a2": r["u2"], "m_a": r["m"],
-        "q_a": r["q"], "d_hat_o": r["d_hat_o"], "d_hat_l": r["d_hat"] - r["d_hat_o"],
+        "z_a": r["z"],
+        "e_a": r["e"],
+        "u_a1": r["u1"],
+        "u_a2": r["u2"],
+        "m_a": r["m"],
+        "q_a": r["q"],
+        "d_hat_o": r["d_hat_o"],
+        "d_hat_l": r["d_hat"] - r["d_hat_o"],
         "d_hat_a": r["d_hat"],
     }
 
@@ -187,26 +206,35 @@ def build_F(
     nP, nM, nQ, nC = (s.A.shape[0] for s in (sp, sm, sq, sc))
     dsum = float(sc.D[0, 0] + sm.D[0, 0])
     Z = np.zeros
-    A = np.block([
-        [sp.A - dsum * sp.B @ sp.C, -sp.B @ sm.C, sp.B @ sq.C, sp.B @ sc.C],
-        [sm.B @ sp.C, sm.A, Z((nM, nQ)), Z((nM, nC))],
-        [-dsum * sq.B @ sp.C, -sq.B @ sm.C, sq.A + sq.B @ sq.C, sq.B @ sc.C],
-        [-sc.B @ sp.C, Z((nC, nM)), Z((nC, nQ)), sc.A],
-    ])
+    A = np.block(
+        [
+            [sp.A - dsum * sp.B @ sp.C, -sp.B @ sm.C, sp.B @ sq.C, sp.B @ sc.C],
+            [sm.B @ sp.C, sm.A, Z((nM, nQ)), Z((nM, nC))],
+            [-dsum * sq.B @ sp.C, -sq.B @ sm.C, sq.A + sq.B @ sq.C, sq.B @ sc.C],
+            [-sc.B @ sp.C, Z((nC, nM)), Z((nC, nQ)), sc.A],
+        ]
+    )
     n = A.shape[0]
     B2 = np.vstack([-sp.B, Z((nM, 1)), -sq.B, Z((nC, 1))])
     C1 = np.hstack([-sp.C, Z((1, nM + nQ + nC))])
     one, zero = np.ones((1, 1)), np.zeros((1, 1))
     return AugmentedPlant(
-        A=A, B1=Z((n, 1)), B2=B2, C1=C1, C2=Z((1, n)),
-        D11=one, D12=zero, D21=one.copy(), D22=zero.copy(),
-        dt_s=sp.dt_s, sizes=(nP, nM, nQ, nC),
+        A=A,
+        B1=Z((n, 1)),
+        B2=B2,
+        C1=C1,
+        C2=Z((1, n)),
+        D11=one,
+        D12=zero,
+        D21=one.copy(),
+        D22=zero.copy(),
+        dt_s=sp.dt_s,
+        sizes=(nP, nM, nQ, nC),
     )
 
 
 def build_T(
-    F_or_parts: AugmentedPlant
-    | tuple[DiscreteLTI, DiscreteLTI, DiscreteLTI, DiscreteLTI | None],
+    F_or_parts: AugmentedPlant | tuple[DiscreteLTI, DiscreteLTI, DiscreteLTI, DiscreteLTI | None],
     L: DiscreteLTI,
 ) -> DiscreteSS:
     """T = e_p → e_a (eq. 24): lower LFT of F with ``d̂_l = L{e_p}``; state [x_F, x_L].
@@ -218,10 +246,12 @@ def build_T(
     nF, nL = F.n_states, sl.A.shape[0]
     W = np.linalg.inv(np.eye(sl.D.shape[0]) - sl.D @ F.D22)
     Ux, UL, Uw = W @ sl.D @ F.C2, W @ sl.C, W @ sl.D @ F.D21
-    A = np.block([
-        [F.A + F.B2 @ Ux, F.B2 @ UL],
-        [sl.B @ (F.C2 + F.D22 @ Ux), sl.A + sl.B @ F.D22 @ UL],
-    ])
+    A = np.block(
+        [
+            [F.A + F.B2 @ Ux, F.B2 @ UL],
+            [sl.B @ (F.C2 + F.D22 @ Ux), sl.A + sl.B @ F.D22 @ UL],
+        ]
+    )
     B = np.vstack([F.B1 + F.B2 @ Uw, sl.B @ (F.D21 + F.D22 @ Uw)])
     C = np.hstack([F.C1 + F.D12 @ Ux, F.D12 @ UL])
     D = F.D11 + F.D12 @ Uw

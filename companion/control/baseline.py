@@ -129,9 +129,7 @@ class AltitudeController:
 
         vhat = tf([-(1.0 - alpha) / dt, (1.0 - alpha) / dt], [1.0, -alpha])  # e → v̂
         e_v = tf([g.MPC_Z_P], [1.0]).parallel(vhat.series(tf([-1.0], [1.0])))
-        pi = tf([g.MPC_Z_VEL_P_ACC], [1.0]).parallel(
-            tf([0.0, g.MPC_Z_VEL_I_ACC * dt], [1.0, -1.0])
-        )
+        pi = tf([g.MPC_Z_VEL_P_ACC], [1.0]).parallel(tf([0.0, g.MPC_Z_VEL_I_ACC * dt], [1.0, -1.0]))
         acc = e_v.series(pi)
         if g.MPC_Z_VEL_D_ACC != 0.0:
             d = tf([-g.MPC_Z_VEL_D_ACC / dt, g.MPC_Z_VEL_D_ACC / dt], [1.0])

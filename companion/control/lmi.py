@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import cvxpy as cp
@@ -127,7 +127,6 @@ class HinfSynthesis:
 
     ``gamma_lmi``: optimum of the R/S problem (a lower bound up to solver tolerance);
     ``gamma_design``: the backed-off level at which R, S were re-solved for conditioning;
-    ``gamma_brl``: level certified by the closed-loop BRL with the rebuilt controller;
     ``hinf_norm_cl``: independent grid value of the closed-loop ‖T_zw‖∞.
     """
 
@@ -137,7 +136,6 @@ class HinfSynthesis:
     D_K: Array
     gamma_lmi: float
     gamma_design: float
-    gamma_brl: float
     hinf_norm_cl: float
     closed_loop_stable: bool
     R: Array
@@ -172,7 +170,7 @@ def _solve(problem: cp.Problem, solvers: tuple[str, ...]) -> str:
 
 
 def _rs_problem(
-    P: LftPlant, eps: float, gamma_fixed: float | None
+    P: LftPlant, eps: float, gamma_fixed: float | None, bound: float = 1e3
 ) -> tuple[cp.Problem, cp.Variable, cp.Variable, cp.Variable | float]:
     n = P.A.shape[0]
     m1, p1 = P.B1.shape[1], P.C1.shape[0]
@@ -198,24 +196,51 @@ def _rs_problem(
     big_s = cp.bmat([[mid_s, right_s], [right_s.T, -g * np.eye(p1)]])
     lmi_r = _sym(WR.T @ big_r @ WR)
     lmi_s = _sym(WS.T @ big_s @ WS)
-    coupling = cp.bmat([[R, np.eye(n)], [np.eye(n), S]])
-    cons = [
-        lmi_r << -eps * np.eye(lmi_r.shape[0]),
-        lmi_s << -eps * np.eye(lmi_s.shape[0]),
-        _sym(coupling) >> 0,
-    ]
+    coupling = _sym(cp.bmat([[R, np.eye(n)], [np.eye(n), S]]))
     if gamma_fixed is None:
         assert isinstance(g, cp.Variable)
-        objective = cp.Minimize(g)
-    else:
-        # Back-off pass: keep R, S bounded and [R I; I S] well inside the cone so that
-        # I − RS is well conditioned for the factorisation of eq. (32).
-        t = cp.Variable(nonneg=True)
-        cons.append(_sym(coupling) >> t * np.eye(2 * n))
-        cons.append(R << 1e4 * np.eye(n))
-        cons.append(S << 1e4 * np.eye(n))
-        objective = cp.Maximize(t)
-    return cp.Problem(objective, cons), R, S, g
+        cons = [
+            lmi_r << -eps * np.eye(lmi_r.shape[0]),
+            lmi_s << -eps * np.eye(lmi_s.shape[0]),
+            coupling >> 0,
+        ]
+        return cp.Problem(cp.Minimize(g), cons), R, S, g
+    # Conditioning pass at a backed-off γ: maximise a common margin δ on all three LMIs with
+    # R, S ⪯ bound·I, so X_cl of eq. (33) is well scaled and the controller BRL strictly feasible.
+    d = cp.Variable()
+    cons = [
+        lmi_r << -d * np.eye(lmi_r.shape[0]),
+        lmi_s << -d * np.eye(lmi_s.shape[0]),
+        coupling >> d * np.eye(2 * n),
+        R << bound * np.eye(n),
+        S << bound * np.eye(n),
+        d <= 1.0,
+    ]
+    return cp.Problem(cp.Maximize(d), cons), R, S, g
+
+
+def _balance(P: LftPlant, reg: float = 1e-10) -> LftPlant:
+    """State-coordinate change to a (regularised) balanced realisation; I/O maps unchanged.
+
+    The augmented plants of this project carry near pole–zero cancellations (P̂'s slow pole
+    against M's zero), which makes the raw realisation badly scaled for the SDP solvers.
+    """
+    A = P.A
+    n = A.shape[0]
+    if n == 0 or np.max(np.abs(np.linalg.eigvals(A))) >= 1.0:
+        return P
+    B = np.hstack([P.B1, P.B2])
+    C = np.vstack([P.C1, P.C2])
+    Wc = sla.solve_discrete_lyapunov(A, B @ B.T)
+    Wo = sla.solve_discrete_lyapunov(A.T, C.T @ C)
+    s = max(float(np.trace(Wc)), float(np.trace(Wo)), 1e-300)
+    Lc = np.linalg.cholesky((Wc + Wc.T) / 2 + reg * s * np.eye(n))
+    Lo = np.linalg.cholesky((Wo + Wo.T) / 2 + reg * s * np.eye(n))
+    U, sv, Vt = np.linalg.svd(Lo.T @ Lc)
+    T = Lc @ Vt.T @ np.diag(sv**-0.5)
+    Ti = np.diag(sv**-0.5) @ U.T @ Lo.T
+    return LftPlant(A=Ti @ A @ T, B1=Ti @ P.B1, B2=Ti @ P.B2, C1=P.C1 @ T, C2=P.C2 @ T,
+                    D11=P.D11, D12=P.D12, D21=P.D21, D22=P.D22)  # fmt: skip
 
 
 def _xcl_from_rs(R: Array, S: Array) -> Array:
@@ -285,18 +310,20 @@ def hinf_norm_grid(
 def hinf_synthesize(
     plant: PlantLike,
     *,
-    eps: float = 1e-8,
-    backoff: float = 1e-3,
+    eps: float = 1e-9,
+    backoffs: tuple[float, ...] = (0.01, 0.03, 0.1, 0.3),
     solvers: tuple[str, ...] = ("CLARABEL", "SCS"),
 ) -> HinfSynthesis:
     """Full-order discrete-time H∞ controller minimising ‖T_zw‖∞ (see module docstring).
 
-    eps: float in (0, 1e-3], strictness margin of the LMIs.  backoff: float in [0, 1),
-    relative increase of γ over the LMI optimum for the conditioning pass and the controller.
-    Raises :class:`DesignError` if ``D22 ≠ 0`` or no solver succeeds.
+    eps: float in (0, 1e-3], strictness margin of the LMIs.  backoffs: relative increases of
+    γ over the LMI optimum tried in turn for the conditioning pass and the controller LMI; the
+    first one whose rebuilt controller is stable with grid ‖T‖∞ ≤ γ_design·(1 + 1e-2) is kept
+    (otherwise the best one, with a note).  Raises :class:`DesignError` if ``D22 ≠ 0`` or no
+    solver succeeds.
     """
     t0 = time.perf_counter()
-    P = LftPlant.of(plant)
+    P = _balance(LftPlant.of(plant))
     notes: list[str] = []
     if np.any(np.abs(P.D22) > 0):
         raise DesignError("hinf_synthesize needs D22 = 0 (loop-shift the plant first)")
@@ -305,44 +332,70 @@ def hinf_synthesize(
     solver = _solve(prob, solvers)
     assert isinstance(g, cp.Variable)
     gamma_lmi = float(g.value)
-    gamma_design = gamma_lmi * (1.0 + backoff) + eps
-    prob2, R2, S2, _ = _rs_problem(P, eps, gamma_design)
-    try:
-        _solve(prob2, solvers)
-        Rv, Sv = np.asarray(R2.value), np.asarray(S2.value)
-    except DesignError as exc:
-        notes.append(f"conditioning pass failed ({exc}); using R, S at the optimum")
-        Rv, Sv = np.asarray(R.value), np.asarray(S.value)
-    Rv, Sv = (Rv + Rv.T) / 2, (Sv + Sv.T) / 2
-    X = _xcl_from_rs(Rv, Sv)
-    A_K, B_K, C_K, D_K, gamma_brl = _controller_from_x(P, X, eps, solvers)
-    Acl, Bcl, Ccl, Dcl = closed_loop(P, A_K, B_K, C_K, D_K)
-    stable = bool(np.max(np.abs(np.linalg.eigvals(Acl)), initial=0.0) < 1.0)
-    norm = hinf_norm_grid(Acl, Bcl, Ccl, Dcl)
-    if not stable:
-        notes.append("rebuilt closed loop is NOT stable")
-    if norm > gamma_brl * (1 + 1e-3) + 1e-6:
-        notes.append(f"grid ‖T‖∞ = {norm:.6g} exceeds the BRL level {gamma_brl:.6g}")
+    best: HinfSynthesis | None = None
+    for bo in backoffs:
+        gamma_design = gamma_lmi * (1.0 + bo) + eps
+        try:
+            Rv, Sv = _conditioned_rs(P, eps, gamma_design, solvers)
+            X = _xcl_from_rs(Rv, Sv)
+            A_K, B_K, C_K, D_K = _controller_from_x(P, X, gamma_design, solvers)
+        except (DesignError, np.linalg.LinAlgError) as exc:
+            notes.append(f"backoff {bo:g}: {exc}")
+            continue
+        Acl, Bcl, Ccl, Dcl = closed_loop(P, A_K, B_K, C_K, D_K)
+        stable = bool(np.max(np.abs(np.linalg.eigvals(Acl)), initial=0.0) < 1.0)
+        norm = hinf_norm_grid(Acl, Bcl, Ccl, Dcl)
+        cand = HinfSynthesis(
+            A_K=A_K, B_K=B_K, C_K=C_K, D_K=D_K, gamma_lmi=gamma_lmi, gamma_design=gamma_design,
+            hinf_norm_cl=norm, closed_loop_stable=stable, R=Rv, S=Sv, solver=solver,
+            solve_time_s=0.0, notes=list(notes),
+        )  # fmt: skip
+        if stable and (best is None or not best.closed_loop_stable or norm < best.hinf_norm_cl):
+            best = cand
+        if stable and norm <= gamma_design * (1 + 1e-2):
+            break
+        notes.append(f"backoff {bo:g}: stable={stable} grid ‖T‖∞={norm:.6g} > γ={gamma_design:.6g}")
+    if best is None:
+        raise DesignError(f"no stabilising controller rebuilt from R, S: {notes}")
     dt = time.perf_counter() - t0
-    _log.info("H∞ synthesis: n=%d γ_lmi=%.6g γ_brl=%.6g ‖T‖∞=%.6g (%.2f s, %s)",
-              n, gamma_lmi, gamma_brl, norm, dt, solver)  # fmt: skip
-    return HinfSynthesis(
-        A_K=A_K, B_K=B_K, C_K=C_K, D_K=D_K, gamma_lmi=gamma_lmi, gamma_design=gamma_design,
-        gamma_brl=gamma_brl, hinf_norm_cl=norm, closed_loop_stable=stable, R=Rv, S=Sv,
-        solver=solver, solve_time_s=dt, notes=notes,
-    )  # fmt: skip
+    if best.hinf_norm_cl > best.gamma_design * (1 + 1e-2):
+        notes.append("kept the best controller found; its ‖T‖∞ exceeds γ_design by > 1 %")
+    _log.info("H∞ synthesis: n=%d γ_lmi=%.6g γ_design=%.6g ‖T‖∞=%.6g (%.2f s, %s)",
+              n, gamma_lmi, best.gamma_design, best.hinf_norm_cl, dt, solver)  # fmt: skip
+    return replace(best, solve_time_s=dt, notes=notes)
+
+
+def _conditioned_rs(
+    P: LftPlant, eps: float, gamma: float, solvers: tuple[str, ...]
+) -> tuple[Array, Array]:
+    """R, S at level ``gamma`` with [R I; I S] kept off the cone boundary where possible."""
+    for bound in (1e2, 1e3, 1e4):
+        prob, R, S, _ = _rs_problem(P, eps, gamma, bound)
+        try:
+            _solve(prob, solvers)
+        except DesignError:
+            continue
+        Rv, Sv = np.asarray(R.value), np.asarray(S.value)
+        return (Rv + Rv.T) / 2, (Sv + Sv.T) / 2
+    raise DesignError(f"R, S problem infeasible at γ = {gamma:.6g}")
 
 
 def _controller_from_x(
-    P: LftPlant, X: Array, eps: float, solvers: tuple[str, ...]
-) -> tuple[Array, Array, Array, Array, float]:
-    """Solve the closed-loop discrete BRL with ``X_cl`` fixed for Ω = [A_K B_K; C_K D_K]."""
+    P: LftPlant, X: Array, gamma: float, solvers: tuple[str, ...]
+) -> tuple[Array, Array, Array, Array]:
+    """Solve the closed-loop discrete BRL with ``X_cl`` fixed for Ω = [A_K B_K; C_K D_K].
+
+    Uses the congruence-transformed form (no ``X⁻¹``)::
+
+        [−X, X A_cl, X B_cl, 0; ·, −X, 0, C_clᵀ; ·, ·, −γI, D_clᵀ; ·, ·, ·, −γI] ≺ −s I
+
+    and maximises the margin ``s`` (≤ 1) at the fixed level ``gamma``.
+    """
     n = P.A.shape[0]
     nk = X.shape[0] - n
     m1, m2 = P.B1.shape[1], P.B2.shape[1]
     p1, p2 = P.C1.shape[0], P.C2.shape[0]
     Om = cp.Variable((nk + m2, nk + p2))
-    g = cp.Variable(nonneg=True)
     # Affine closed loop: A_cl = A0 + B0 Ω C0, B_cl = B10 + B0 Ω D21t, C_cl = C10 + D12t Ω C0, ...
     A0 = sla.block_diag(P.A, np.zeros((nk, nk)))
     B0 = np.block([[np.zeros((n, nk)), P.B2], [np.eye(nk), np.zeros((nk, m2))]])
@@ -355,18 +408,18 @@ def _controller_from_x(
     Bcl = B10 + B0 @ Om @ D21t
     Ccl = C10 + D12t @ Om @ C0
     Dcl = P.D11 + D12t @ Om @ D21t
-    Xi = np.linalg.inv(X)
-    Xi = (Xi + Xi.T) / 2
-    N = 2 * n
+    N = n + nk
     M = cp.bmat([
-        [-Xi, Acl, Bcl, np.zeros((N, p1))],
-        [Acl.T, -X, np.zeros((N, m1)), Ccl.T],
-        [Bcl.T, np.zeros((m1, N)), -g * np.eye(m1), Dcl.T],
-        [np.zeros((p1, N)), Ccl, Dcl, -g * np.eye(p1)],
+        [-X, X @ Acl, X @ Bcl, np.zeros((N, p1))],
+        [Acl.T @ X, -X, np.zeros((N, m1)), Ccl.T],
+        [Bcl.T @ X, np.zeros((m1, N)), -gamma * np.eye(m1), Dcl.T],
+        [np.zeros((p1, N)), Ccl, Dcl, -gamma * np.eye(p1)],
     ])  # fmt: skip
-    scale = max(1.0, float(np.max(np.abs(X))))
-    cons = [_sym(M) << -eps * np.eye(2 * N + m1 + p1), cp.norm(Om, "fro") <= 1e6 * scale]
-    prob = cp.Problem(cp.Minimize(g), cons)
+    s = cp.Variable()
+    cons = [_sym(M) << -s * np.eye(2 * N + m1 + p1), s <= 1.0]
+    prob = cp.Problem(cp.Maximize(s), cons)
     _solve(prob, solvers)
+    if s.value is None or float(s.value) <= 0.0:
+        raise DesignError(f"closed-loop BRL with X_cl not strictly feasible (margin {s.value})")
     Omv = np.asarray(Om.value)
-    return (Omv[:nk, :nk], Omv[:nk, nk:], Omv[nk:, :nk], Omv[nk:, nk:], float(g.value))
+    return Omv[:nk, :nk], Omv[:nk, nk:], Omv[nk:, :nk], Omv[nk:, nk:]

@@ -376,8 +376,9 @@ class DiscreteTF(DiscreteLTI):
     def to_ss(self) -> DiscreteSS:
         """Controllable canonical form (``scipy.signal.tf2ss``)."""
         if self._n == 0:
-            return DiscreteSS(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)),
-                              [[self._b0]], self.dt_s)
+            return DiscreteSS(
+                np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), [[self._b0]], self.dt_s
+            )
         A, B, C, D = scipy.signal.tf2ss(_poly_strip(self.num), self.den)
         return DiscreteSS(A, B, C, D, self.dt_s)
 
@@ -428,20 +429,19 @@ class DiscreteTF(DiscreteLTI):
         return np.asarray(np.polyval(self.num, z) / np.polyval(self.den, z), dtype=complex)
 
     def minreal(self, tol: float = 1e-7) -> DiscreteTF:
-        """Cancel zero/pole pairs closer than ``tol``; keeps the gain."""
+        """Cancel zero/pole pairs closer than ``tol`` (by polynomial division; gain kept)."""
         num = _poly_strip(self.num)
-        k = num[0]
         zs = list(np.roots(num))
-        ps = list(np.roots(self.den))
-        keep_p = []
-        for p in ps:
+        common: list[complex] = []
+        for p in np.roots(self.den):
             dist = [abs(p - z) for z in zs]
             if dist and min(dist) < tol:
-                zs.pop(int(np.argmin(dist)))
-            else:
-                keep_p.append(p)
-        new_num = k * np.real(np.poly(zs)) if zs else np.array([k])
-        new_den = np.real(np.poly(keep_p)) if keep_p else np.array([1.0])
+                common.append(zs.pop(int(np.argmin(dist))))
+        if not common:
+            return self.to_tf()
+        factor = np.real(np.poly(common))
+        new_num = np.polydiv(num, factor)[0]
+        new_den = np.polydiv(self.den, factor)[0]
         return DiscreteTF(new_num, new_den, self.dt_s)
 
 

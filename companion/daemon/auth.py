@@ -1,33 +1,40 @@
 """Per-vehicle token, request signing and the mission API's request authenticator.
 
-Every mission request that can move the vehicle carries an ``auth`` block::
+Every mission request that can move the vehicle carries an ``auth`` block (body fields as in
+``mission/schema.py``)::
 
-    {"vehicle": "drone1", "command": "drop", ..., "auth": {"ts": 1767225600.123,
-     "nonce": "9f1c...", "mac": "<64 hex digits>"}}
+    {"v": 1, "cmd": "drop", "vehicle": "drone1", "mass_kg": 0.095, ...,
+     "auth": {"ts": 1767225600.123, "nonce": "9f1c...", "mac": "<64 hex digits>"}}
 
 ``mac`` is HMAC-SHA256, keyed with the vehicle's token, over the canonical JSON (sorted keys,
 no whitespace, ASCII only, no NaN) of ``{"body": <request without "auth">, "nonce": ...,
-"ts": ...}``. The whole body is covered, so the vehicle name and the command in it cannot be
-changed without breaking the MAC; ``ts`` (Unix time, seconds) and ``nonce`` are covered too.
+"ts": ...}``. The whole body is covered, so neither the command (``cmd``), its parameters nor
+the vehicle name (``vehicle``) can be changed without breaking the MAC; ``ts`` (Unix time,
+seconds) and ``nonce`` are covered too. A checker built with ``vehicle="drone1"`` requires the
+body's ``vehicle`` to be ``"drone1"``, so a request signed for one vehicle cannot be replayed
+at another even if both shared a token.
 
 The daemon checks each request with :class:`RequestAuthenticator`; its refusal codes are
-``"unauthenticated"`` (no or malformed ``auth`` block), ``"bad_token"`` (MAC mismatch, or the
-request names another vehicle), ``"replayed"`` (a nonce already seen, or ``ts`` further than
-``max_skew_s`` from the daemon's clock) and ``"malformed"`` (a body that has no canonical
-JSON form).
+``"unauthenticated"`` (no or malformed ``auth`` block), ``"bad_token"`` (MAC mismatch: wrong
+token, tampered body, or signed for another vehicle), ``"replayed"`` (a nonce already seen,
+or ``ts`` further than ``max_skew_s`` from the daemon's clock) and ``"malformed"`` (a body
+that has no canonical JSON form).
 
 The token lives in a file readable only by the service user (:func:`load_token`). It is never
 passed on a command line and never logged: hold it in a :class:`Secret`, whose ``repr`` and
 ``str`` are redacted.
 
 >>> token = b"0123456789abcdef0123456789abcdef"
->>> check = RequestAuthenticator(token, clock=lambda: 1000.0)
->>> signed = sign_request({"vehicle": "drone1", "command": "drop"}, token, now_s=1000.0)
+>>> check = RequestAuthenticator(token, vehicle="drone1", clock=lambda: 1000.0)
+>>> body = {"v": 1, "cmd": "drop", "vehicle": "drone1", "mass_kg": 0.095}
+>>> signed = sign_request(body, token, now_s=1000.0)
 >>> check(signed) is None
 True
 >>> check(signed)
 'replayed'
->>> check({"vehicle": "drone1", "command": "drop"})
+>>> check(sign_request({**body, "vehicle": "drone2"}, token, now_s=1000.0))
+'bad_token'
+>>> check(body)
 'unauthenticated'
 >>> Secret(token)
 Secret('<redacted>')
@@ -180,8 +187,7 @@ def load_secret(path: str | Path) -> Secret:
         if mode & 0o077:
             raise TokenFileError(
                 p,
-                f"has mode {mode:04o}; it must be readable by its owner only "
-                f"(chmod 600 {p})",
+                f"has mode {mode:04o}; it must be readable by its owner only (chmod 600 {p})",
             )
         if st.st_size > MAX_TOKEN_FILE_BYTES:
             raise TokenFileError(p, f"is larger than {MAX_TOKEN_FILE_BYTES} bytes")
@@ -224,15 +230,17 @@ def sign_request(
     body: Mapping[str, Any],
     token: bytes | Secret,
     *,
+    vehicle: str | None = None,
     now_s: float | None = None,
     nonce: str | None = None,
 ) -> dict[str, Any]:
     """Return a copy of ``body`` with an ``auth`` block ``{ts, nonce, mac}``.
 
-    ``now_s``: Unix time in seconds (default ``time.time()``). ``nonce``: 16 to 128
-    characters, unique per request (default 32 random hex digits). Any ``auth`` already in
-    ``body`` is replaced. Raises ``ValueError`` for an empty token, a bad nonce, or a body
-    that has no canonical JSON form (NaN, non-string keys, ...).
+    ``vehicle``: when given, set as the body's ``"vehicle"`` field before signing
+    (``ValueError`` if the body already names another vehicle). ``now_s``: Unix time in seconds (default ``time.time()``).
+    ``nonce``: 16 to 128 characters, unique per request (default 32 random hex digits). Any
+    ``auth`` already in ``body`` is replaced. Raises ``ValueError`` for an empty token, a bad
+    nonce, or a body that has no canonical JSON form (NaN, non-string keys, ...).
     """
     key = _as_key(token)
     ts = float(time.time() if now_s is None else now_s)
@@ -242,6 +250,9 @@ def sign_request(
     if not _NONCE_MIN_CHARS <= len(nonce) <= _NONCE_MAX_CHARS:
         raise ValueError(f"nonce must have {_NONCE_MIN_CHARS}..{_NONCE_MAX_CHARS} characters")
     signed = {k: v for k, v in body.items() if k != AUTH_FIELD}
+    if vehicle is not None:
+        if signed.setdefault("vehicle", vehicle) != vehicle:
+            raise ValueError(f"body names vehicle {signed['vehicle']!r}, not {vehicle!r}")
     signed[AUTH_FIELD] = {"ts": ts, "nonce": nonce, "mac": _mac(key, signed, ts, nonce)}
     return signed
 
@@ -255,8 +266,9 @@ class RequestAuthenticator:
     nonce is remembered; at least ``2 * max_skew_s`` (the default), so a nonce is remembered
     for as long as its ``ts`` could still pass the skew check. max_nonces: cap on remembered
     nonces; when it is reached, new requests are refused (``"replayed"``) rather than an
-    unexpired nonce forgotten. vehicle: when given, a body whose ``"vehicle"`` field differs
-    is refused with ``"bad_token"``. clock: Unix time in seconds.
+    unexpired nonce forgotten. vehicle: this vehicle's name; when given, a body whose signed
+    ``"vehicle"`` field is missing or differs is refused (``"bad_token"``). clock: Unix time,
+    s.
 
     Order of checks: well-formed ``auth`` → MAC (constant-time compare) → ``ts`` skew →
     nonce. Only requests with a valid MAC reach the nonce cache, so someone without the token
@@ -330,11 +342,14 @@ class RequestAuthenticator:
         if not hmac.compare_digest(expected.encode("ascii"), mac.encode("utf-8")):
             return REFUSAL_BAD_TOKEN, "MAC mismatch"
         if self._vehicle is not None and body.get("vehicle") != self._vehicle:
-            return REFUSAL_BAD_TOKEN, f"request is not for vehicle {self._vehicle!r}"
+            return REFUSAL_BAD_TOKEN, f"request is not signed for vehicle {self._vehicle!r}"
         now_s = self._clock()
         skew_s = float(ts) - now_s
         if abs(skew_s) > self._max_skew_s:
-            return REFUSAL_REPLAYED, f"timestamp {skew_s:+.3f} s from now (max ±{self._max_skew_s} s)"
+            return (
+                REFUSAL_REPLAYED,
+                f"timestamp {skew_s:+.3f} s from now (max ±{self._max_skew_s} s)",
+            )
         with self._lock:
             self._expire(now_s)
             if nonce in self._seen:

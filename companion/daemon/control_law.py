@@ -232,6 +232,7 @@ class ControlLaw:
         self.yaw_deg = 0.0
         self._drop_t0: float | None = None
         self._window: list[tuple[float, float, float]] = []
+        self._last_sample: tuple[float, float, float] | None = None
         self._window_n = round(config.payload.window_s / self.dt_s)
 
     # ---------------------------------------------------------------- references and resets
@@ -281,7 +282,12 @@ class ControlLaw:
             self._dob.load_learning_signal(np.asarray(d_l, dtype=float))
             self._dob.start_learning_signal()
         self._drop_t0 = float(t_s)
-        self._window = []
+        self._window = [self._last_sample] if self._last_sample is not None else []
+
+    @property
+    def drop_t0_s(self) -> float | None:
+        """Time (s) of the release command of the current/last drop."""
+        return self._drop_t0
 
     @property
     def drop_active(self) -> bool:
@@ -289,9 +295,14 @@ class ControlLaw:
 
     @property
     def drop_window_done(self) -> bool:
-        return self._drop_t0 is not None and len(self._window) >= self._window_n
+        """The window covers ``[t0, t0 + (N − 1)·Ts]`` (N = window_s/Ts samples)."""
+        if self._drop_t0 is None or not self._window:
+            return False
+        return self._window[-1][0] - self._drop_t0 >= (self._window_n - 1) * self.dt_s - 1e-6
 
     def drop_window(self) -> DropWindow:
+        """Samples from the last one before the release to the end of the window (absolute
+        times, s; ``compute_drop_metrics`` takes them with ``t_release_s = drop_t0_s``)."""
         w = np.asarray(self._window, dtype=float).reshape(-1, 3)
         return DropWindow(t_s=w[:, 0], z_m=w[:, 1], z_ref_m=w[:, 2])
 
@@ -354,6 +365,7 @@ class ControlLaw:
         rec = DobRecord(
             t_s, self.dob_mode, self.mode, z_m, self.z_ref_m, u_a1, d_o, d_l, d_a, u_a2, dob_limited
         )
-        if self._drop_t0 is not None and len(self._window) < self._window_n:
-            self._window.append((t_s - self._drop_t0, z_m, self.z_ref_m))
+        self._last_sample = (t_s, z_m, self.z_ref_m)
+        if self._drop_t0 is not None and not self.drop_window_done:
+            self._window.append(self._last_sample)
         return ControlOutput(sp, rec, tuple(limits))

@@ -6,7 +6,8 @@ The wire format is :mod:`mission.schema`. Each query goes through, in order:
 2. the optional ``authenticator`` (for the commands in ``authenticate``; by default all but
    ``status``), called with the decoded body, returning a refusal code or ``None``;
 3. schema validation (``unsupported_version``, ``invalid_mass``, ``invalid_argument``,
-   ``malformed``), :func:`mission.schema.validate_request`;
+   ``malformed``), :func:`mission.schema.validate_request`, and a ``vehicle`` field, when
+   present, naming this vehicle (``malformed`` otherwise);
 4. the handler's coroutine (``takeoff(req)``, ``drop(req)``, ...), whose reply dict is
    checked against the reply model before it is sent.
 
@@ -233,6 +234,10 @@ class MissionApiServer:
                 if code is not None:
                     raise RequestRefusedError(code, "request not authenticated")
             request = validate_request(cmd, body)
+            if request.vehicle is not None and request.vehicle != self._vehicle:
+                raise RequestRefusedError(
+                    ReplyCode.MALFORMED, f"request for vehicle {request.vehicle!r}"
+                )
         except RequestRefusedError as exc:
             self._log_refusal(cmd, exc.code, str(exc), request_id)
             return refusal(exc.code, str(exc), cmd=cmd, request_id=request_id)
@@ -249,9 +254,7 @@ class MissionApiServer:
             )
         try:
             result = await method(request)
-            data = (
-                result.model_dump(mode="json") if isinstance(result, BaseModel) else dict(result)
-            )
+            data = result.model_dump(mode="json") if isinstance(result, BaseModel) else dict(result)
             data.setdefault("v", API_VERSION)
             data.setdefault("cmd", cmd)
             data.setdefault("request_id", request_id)
@@ -263,9 +266,7 @@ class MissionApiServer:
             return refusal(ReplyCode.INTERNAL, "invalid reply", cmd=cmd, request_id=request_id)
         except Exception:
             _log.exception("mission %s: handler failed", cmd)
-            return refusal(
-                ReplyCode.INTERNAL, "handler failed", cmd=cmd, request_id=request_id
-            )
+            return refusal(ReplyCode.INTERNAL, "handler failed", cmd=cmd, request_id=request_id)
         if reply["accepted"]:
             _log.info(
                 "mission %s accepted (%s, completed=%s) request_id=%s",
@@ -279,9 +280,7 @@ class MissionApiServer:
         return reply
 
     def _log_refusal(self, cmd: str, code: str, error: str | None, request_id: str | None) -> None:
-        _log.warning(
-            "mission %s refused (%s): %s request_id=%s", cmd, code, error, request_id
-        )
+        _log.warning("mission %s refused (%s): %s request_id=%s", cmd, code, error, request_id)
 
     def _send(self, cmd: str, query: zenoh.Query, reply: Mapping[str, Any]) -> None:
         code = str(reply.get("code"))

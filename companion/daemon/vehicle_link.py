@@ -173,6 +173,12 @@ class VehicleLink:
             self._mavsdk.destroy()
             raise
         self._supervisor = asyncio.create_task(self._supervise(), name="vehicle_link")
+        try:  # the first telemetry, so that the state is known when the daemon reports ready
+            async with asyncio.timeout(5.0):
+                while "UNKNOWN" in (self.state.flight_mode, self.state.landed_state):  # noqa: ASYNC110
+                    await asyncio.sleep(0.02)
+        except TimeoutError:
+            log.warning("no flight mode / landed state telemetry within 5 s")
         log.info(
             "connected to %s autopilot (system %d) on %s, hover thrust %.3f (%s)",
             self.autopilot,
@@ -223,7 +229,9 @@ class VehicleLink:
             async with asyncio.timeout(5.0):
                 value = float(await self.param.get_param_float(name))
         except Exception as exc:
-            log.warning("cannot read %s (%s); using hover thrust %.3f", name, exc, self.hover_thrust)
+            log.warning(
+                "cannot read %s (%s); using hover thrust %.3f", name, exc, self.hover_thrust
+            )
             return
         if 0.0 < value < 1.0:
             self.hover_thrust = value
@@ -284,7 +292,9 @@ class VehicleLink:
             self.link_up = self.state.connected = False
             self.link_changed.set()
             log.warning("MAVLink link lost; commanding stopped, reconnecting")
-            for delay in backoff_delays(fs.reconnect_initial_s, fs.reconnect_max_s, fs.reconnect_jitter):
+            for delay in backoff_delays(
+                fs.reconnect_initial_s, fs.reconnect_max_s, fs.reconnect_jitter
+            ):
                 await asyncio.sleep(delay)
                 if await self._system.is_connected():
                     break
@@ -308,7 +318,9 @@ class VehicleLink:
             log.info("re-adding %s failed: %s", url, exc)
 
     # ------------------------------------------------------------------ hot path (sync)
-    def send_attitude(self, *, roll_deg: float, pitch_deg: float, yaw_deg: float, thrust: float) -> bool:
+    def send_attitude(
+        self, *, roll_deg: float, pitch_deg: float, yaw_deg: float, thrust: float
+    ) -> bool:
         """Queue a SET_ATTITUDE_TARGET (non-blocking); False if the link is down."""
         if not self.link_up:
             self.setpoints_skipped += 1
@@ -317,7 +329,9 @@ class VehicleLink:
         self.setpoints_sent += 1
         return True
 
-    def send_position_ned(self, *, north_m: float, east_m: float, down_m: float, yaw_deg: float) -> bool:
+    def send_position_ned(
+        self, *, north_m: float, east_m: float, down_m: float, yaw_deg: float
+    ) -> bool:
         """Queue a SET_POSITION_TARGET_LOCAL_NED (non-blocking); False if the link is down."""
         if not self.link_up:
             self.setpoints_skipped += 1

@@ -42,9 +42,9 @@ __all__ = ["SystemdNotifier", "Watchdog", "watchdog_interval_s"]
 logger = logging.getLogger(__name__)
 
 
-def watchdog_interval_s(env: Mapping[str, str] | None = None, *, pid: int | None = None) -> (
-    float | None
-):
+def watchdog_interval_s(
+    env: Mapping[str, str] | None = None, *, pid: int | None = None
+) -> float | None:
     """The watchdog timeout systemd set for this process, in seconds, or ``None``.
 
     ``None`` when ``WATCHDOG_USEC`` is unset, not a positive integer, or when ``WATCHDOG_PID``

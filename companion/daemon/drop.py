@@ -1,0 +1,216 @@
+"""``drop(mass)``: validation before anything moves, then the release and the 7.7 s window.
+
+Order of the checks (the first failing one is the refusal code, nothing moves):
+
+1. another command in progress → ``busy``;
+2. mass finite and > 0 → else ``invalid_mass``; ≤ capacity → else ``mass_over_capacity``;
+3. payload not yet released → else ``already_released``;
+4. no failsafe active → else ``failsafe``;
+5. armed → ``not_armed``; the daemon is in control and the autopilot in offboard (GUIDED) →
+   ``not_offboard``; hovering steadily within tolerance → ``not_hovering``;
+6. the learning-filter method is known → ``invalid_argument``; for ``hybrid`` the learning
+   signal is available → else ``unsupported`` (no provider) or ``invalid_mass`` (mass out of
+   the predictor's range) — never a fake signal.
+
+On acceptance (Algorithm 1): the learning signal is obtained first; the release COMMAND_LONG is
+handed to MAVSDK and, in the same event-loop step, :meth:`ControlLaw.begin_drop` starts d̂_l and
+the window; the ack is awaited while the control loop keeps running; the report is computed
+with :func:`companion.metrics.compute_drop_metrics` when the window is complete.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.errors import OutOfRangeError
+from companion.metrics import compute_drop_metrics
+
+if TYPE_CHECKING:
+    from companion.daemon.service import CompanionService
+
+__all__ = ["METHODS", "LearningSignalSource", "run_drop", "validate_drop"]
+
+log = logging.getLogger(__name__)
+
+METHODS = ("paper", "weighted", "lifted")
+
+
+class LearningSignalSource(Protocol):
+    """What the hybrid DOB needs: ``get(mass_kg, method) -> d_l`` (DOB-channel units, one
+    value per sample from the release). May compute on demand; called in a worker thread."""
+
+    def get(self, mass_kg: float, method: str) -> NDArray[np.float64]: ...
+
+
+def _refuse(code: str, error: str) -> dict[str, Any]:
+    return {"accepted": False, "completed": False, "code": code, "error": error}
+
+
+def validate_drop(
+    svc: CompanionService, mass_kg: Any, dob: str, method: str
+) -> dict[str, Any] | None:
+    """The refusal for this request, or ``None`` if the drop may go ahead."""
+    cfg = svc.config
+    if svc.busy:
+        return _refuse("busy", f"{svc.busy} in progress")
+    if isinstance(mass_kg, bool) or not isinstance(mass_kg, int | float):
+        return _refuse("invalid_mass", f"mass_kg must be a number, got {type(mass_kg).__name__}")
+    m = float(mass_kg)
+    if not math.isfinite(m) or m <= 0.0:
+        return _refuse("invalid_mass", f"mass_kg must be finite and > 0, got {mass_kg!r}")
+    if m > cfg.payload.capacity_kg:
+        return _refuse(
+            "mass_over_capacity", f"{m:g} kg exceeds the capacity {cfg.payload.capacity_kg:g} kg"
+        )
+    if svc.payload_released:
+        return _refuse("already_released", "the payload has already been released")
+    if svc.failsafe is not None:
+        return _refuse("failsafe", f"failsafe active: {svc.failsafe}")
+    st = svc.vehicle.state
+    if not st.armed:
+        return _refuse("not_armed", "the vehicle is not armed")
+    if not svc.controlling or st.flight_mode != "OFFBOARD":
+        return _refuse("not_offboard", f"not in offboard control (mode {st.flight_mode})")
+    if not svc.hovering:
+        return _refuse("not_hovering", "the vehicle is not hovering steadily within tolerance")
+    if dob not in ("none", "standard", "hybrid"):
+        return _refuse("invalid_argument", f"unknown dob {dob!r}")
+    if method not in METHODS:
+        return _refuse("invalid_argument", f"unknown learning-filter method {method!r}")
+    if dob == "hybrid" and svc.learning is None:
+        return _refuse(
+            "unsupported", "hybrid DOB needs the learning-signal provider, which is unavailable"
+        )
+    return None
+
+
+async def _learning_signal(
+    svc: CompanionService, mass_kg: float, method: str
+) -> tuple[NDArray[np.float64] | None, dict[str, Any] | None]:
+    source = svc.learning
+    assert source is not None
+    get: Callable[[float, str], NDArray[np.float64]] = source.get
+    try:
+        d_l = await asyncio.get_running_loop().run_in_executor(None, get, mass_kg, method)
+    except OutOfRangeError as exc:
+        return None, _refuse("invalid_mass", f"no learning signal for {mass_kg:g} kg: {exc}")
+    except Exception as exc:
+        log.exception("learning signal for %g kg (%s) failed", mass_kg, method)
+        return None, _refuse("unsupported", f"learning signal unavailable: {exc}")
+    arr = np.asarray(d_l, dtype=float).ravel()
+    if arr.size == 0 or not np.all(np.isfinite(arr)):
+        return None, _refuse("unsupported", "learning signal is empty or not finite")
+    return arr, None
+
+
+async def run_drop(
+    svc: CompanionService, mass_kg: Any, dob: str, method: str | None
+) -> dict[str, Any]:
+    """Validate and, if accepted, execute one drop; returns the reply dict."""
+    meth = method or svc.config.control.method
+    refusal = validate_drop(svc, mass_kg, dob, meth)
+    if refusal is not None:
+        return refusal
+    m = float(mass_kg)
+    svc.busy = "drop"
+    try:
+        d_l: NDArray[np.float64] | None = None
+        if dob == "hybrid":
+            d_l, refusal = await _learning_signal(svc, m, meth)
+            if refusal is not None:
+                return refusal
+            refusal = validate_drop_again(svc)
+            if refusal is not None:
+                return refusal
+        return await _release_and_record(svc, m, dob, meth, d_l)
+    finally:
+        svc.busy = None
+
+
+def validate_drop_again(svc: CompanionService) -> dict[str, Any] | None:
+    """State checks repeated after the (possibly slow) learning-signal computation."""
+    if svc.failsafe is not None:
+        return _refuse("failsafe", f"failsafe active: {svc.failsafe}")
+    if not svc.controlling or svc.vehicle.state.flight_mode != "OFFBOARD":
+        return _refuse("not_offboard", "offboard control lost while preparing the drop")
+    if not svc.hovering:
+        return _refuse("not_hovering", "the vehicle stopped hovering while preparing the drop")
+    return None
+
+
+async def _release_and_record(
+    svc: CompanionService, mass_kg: float, dob: str, method: str, d_l: NDArray[np.float64] | None
+) -> dict[str, Any]:
+    cfg = svc.config
+    law = svc.law
+    command = svc.vehicle.release_command()
+    svc.window_done.clear()
+    ack_task = asyncio.create_task(svc.vehicle.send_release(command), name="release_ack")
+    t_release_s = time.monotonic()
+    # Same event-loop step as the hand-over to MAVSDK: d̂_l plays from the next sample.
+    law.begin_drop(d_l, dob, t_release_s)  # type: ignore[arg-type]
+    svc.payload_released = True
+    svc.log_event(
+        t_release_s,
+        "drop_command",
+        mass_kg=mass_kg,
+        dob=dob,
+        method=method,
+        release=cfg.payload.release.method,
+        d_l_samples=0 if d_l is None else int(d_l.size),
+    )
+    log.info("release sent: %g kg, dob=%s, method=%s", mass_kg, dob, method)
+    try:
+        ack = await ack_task
+    except Exception as exc:
+        ack = {"error": str(exc)}
+    result = ack.get("result")
+    svc.log_event(time.monotonic(), "release_ack", result=result, ack=ack)
+    if result != 0:
+        log.error("release not acknowledged as accepted: %s", ack)
+    try:
+        async with asyncio.timeout(cfg.payload.window_s + 3.0):
+            while not law.drop_window_done:
+                if svc.failsafe is not None:
+                    break
+                svc.window_done.clear()
+                await svc.window_done.wait()
+    except TimeoutError:
+        pass
+    report: dict[str, Any] = {
+        "accepted": True,
+        "mass_kg": mass_kg,
+        "dob": dob,
+        "method": method,
+        "log": str(svc.log_path) if svc.log_path else None,
+        "release_result": result,
+    }
+    if not law.drop_window_done:
+        report.update(completed=False, code="aborted", error=f"window incomplete ({svc.failsafe})")
+    else:
+        w = law.drop_window()
+        try:
+            met = compute_drop_metrics(
+                w.t_s, w.z_m, w.z_ref_m, t_release_s, cfg.payload.window_s, 1.0 / law.dt_s
+            )
+            report.update(
+                completed=result == 0,
+                code="ok" if result == 0 else "aborted",
+                error=None if result == 0 else f"release ack result {result}",
+                l2_m=met.l2_m,
+                max_dev_m=met.max_dev_m,
+                ss_err_m=met.ss_err_m,
+                n_samples=met.n_samples,
+            )
+        except ValueError as exc:
+            report.update(completed=False, code="aborted", error=f"metrics: {exc}")
+    svc.log_report(report)
+    return report

@@ -1,0 +1,454 @@
+"""The companion daemon: async context managers composed by an ``AsyncExitStack``.
+
+Entered in this order (and left in reverse, so control is handed back to the autopilot while
+the MAVLink link is still open, and the log is finished last):
+
+1. the zenoh session (connects to the mocap source, listens for the mission client);
+2. the flight log (:class:`~companion.flightlog.FlightLogWriter`, its own writer thread);
+3. the vehicle link (:class:`~companion.daemon.vehicle_link.VehicleLink`, telemetry loops);
+4. the mocap input (:class:`~companion.daemon.mocap_input.MocapInput`);
+5. the systemd watchdog (:class:`~companion.daemon.watchdog.Watchdog`, fed by the control loop);
+6. the control supervisor: a TaskGroup of ``control_loop`` (once per pose, event-driven at the
+   mocap rate), ``telemetry_loop`` (``/telemetry`` at 20 Hz), ``failsafe_loop`` and
+   ``link_loop``; its exit hands control back (offboard stop → hold);
+7. the mission API (:class:`~companion.daemon.mission_api.MissionApiServer`), with this
+   service as the handler (takeoff / drop / land / status).
+
+Failsafes: more than ``failsafe.stale_mocap_timeout_s`` without a pose → no setpoint is computed
+from stale data, offboard stop → hold (or land), logged and reported in ``status``. Lost link →
+commanding stops; after the reconnect offboard is resumed only if
+``failsafe.resume_offboard_after_reconnect``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import sys
+import time
+from collections.abc import Callable
+from contextlib import AsyncExitStack
+from datetime import UTC, datetime
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+from companion.daemon.config import CompanionConfig
+from companion.daemon.control_law import ControlLaw, ControlOutput
+from companion.daemon.dob_design import design_for_mode
+from companion.daemon.drop import LearningSignalSource, run_drop
+from companion.daemon.mission_api import MissionApiServer
+from companion.daemon.mocap_input import MocapInput
+from companion.daemon.vehicle_link import VehicleLink, pose_to_ned
+from companion.daemon.watchdog import Watchdog
+from companion.flightlog import FlightLogWriter
+from companion.zenoh_session import open_session
+from mission.schema import DropRequest, LandRequest, StatusRequest, TakeoffRequest
+
+__all__ = ["CompanionService"]
+
+log = logging.getLogger(__name__)
+
+_HANDBACK_TIMEOUT_S = 1.0
+
+
+async def _wait_until(predicate: Callable[[], bool], poll_s: float = 0.02) -> None:
+    """Poll a telemetry/state predicate (the snapshot is updated by other loops; the caller
+    bounds the wait with ``asyncio.timeout``)."""
+    while not predicate():  # noqa: ASYNC110 -- telemetry snapshot, no event to wait on
+        await asyncio.sleep(poll_s)
+
+
+def _refuse(code: str, error: str) -> dict[str, Any]:
+    return {"accepted": False, "completed": False, "code": code, "error": error}
+
+
+class CompanionService:
+    """The daemon. ``learning``: the hybrid DOB's learning-signal source (``None``: hybrid
+    drops are refused ``unsupported``)."""
+
+    def __init__(
+        self, config: CompanionConfig, *, learning: LearningSignalSource | None = None
+    ) -> None:
+        self.config = config
+        self.learning = learning
+        self.busy: str | None = None
+        self.failsafe: str | None = None
+        self.controlling = False
+        self.payload_released = False
+        self.hovering = False
+        self.window_done = asyncio.Event()
+        self.log_path: Path | None = None
+        self._stack = AsyncExitStack()
+        self._failsafe_wakeup = asyncio.Event()
+        self._steady_since: float | None = None
+        self._vz_f = 0.0
+        self._z_prev: tuple[float, float] | None = None
+        self._z_ground = 0.0
+        self._active_limits: set[str] = set()
+        self._supervisor: asyncio.Task[None] | None = None
+        self.samples = 0
+
+    # ------------------------------------------------------------------ lifecycle
+    async def __aenter__(self) -> CompanionService:
+        cfg = self.config
+        try:
+            await self._enter(cfg)
+        except BaseException:
+            await self._stack.aclose()
+            raise
+        return self
+
+    async def _enter(self, cfg: CompanionConfig) -> None:
+        st = self._stack
+        self.session = open_session(
+            listen=cfg.zenoh.listen, connect=cfg.zenoh.connect, extra_json5=cfg.zenoh.extra
+        )
+        st.callback(self.session.close)
+        directory = cfg.log_directory
+        directory.mkdir(parents=True, exist_ok=True)
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
+        self.log_path = directory / f"flight-{cfg.vehicle.name}-{stamp}.mcap"
+        self.flightlog = st.enter_context(
+            FlightLogWriter(
+                self.log_path,
+                config_snapshot=cfg.snapshot(),
+                rotate_bytes=int(cfg.log.rotate_mb * 1e6),
+                overwrite=True,
+            )
+        )
+        self.vehicle = await st.enter_async_context(VehicleLink(config=cfg))
+        design = design_for_mode(
+            cfg.control.mode,
+            hover_thrust=self.vehicle.hover_thrust,
+            design_file=cfg.control.design_file,
+            dt_s=cfg.control.sample_time_s,
+            motor_lag_s=cfg.control.motor_lag_s,
+            q_cutoff_hz=cfg.control.thrust_q_cutoff_hz,
+        )
+        self.law = ControlLaw(cfg, design, hover_thrust=self.vehicle.hover_thrust)
+        self.log_event(
+            time.monotonic(),
+            "start",
+            autopilot=self.vehicle.autopilot,
+            hover_thrust=self.vehicle.hover_thrust,
+            hover_thrust_source=self.vehicle.hover_thrust_source,
+            design=design.to_json(),
+        )
+        self.mocap = await st.enter_async_context(
+            MocapInput(session=self.session, key=cfg.mocap_key)
+        )
+        self.watchdog = await st.enter_async_context(Watchdog())
+        self._supervisor = asyncio.create_task(self._supervise(), name="control_supervisor")
+        st.push_async_callback(self._stop_control)
+        authenticator = None
+        if cfg.auth.token_file is not None:
+            from companion.daemon.auth import RequestAuthenticator, load_secret
+
+            authenticator = RequestAuthenticator(
+                load_secret(cfg.auth.token_file), vehicle=cfg.vehicle.name
+            )
+        self.mission = await st.enter_async_context(
+            MissionApiServer(
+                session=self.session,
+                vehicle=cfg.vehicle.name,
+                handler=self,
+                authenticator=authenticator,
+            )
+        )
+        log.info("companion daemon up: vehicle %s, mode %s", cfg.vehicle.name, cfg.control.mode)
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self._stack.aclose()
+
+    async def _stop_control(self) -> None:
+        if self._supervisor is not None:
+            self._supervisor.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._supervisor
+        if self.controlling or self.vehicle.state.flight_mode == "OFFBOARD":
+            self.controlling = False
+            self.log_event(time.monotonic(), "mode", action="handback", reason="shutdown")
+            try:
+                async with asyncio.timeout(_HANDBACK_TIMEOUT_S):
+                    await self.vehicle.stop_offboard_hold()
+            except Exception as exc:
+                log.warning("handing control back on shutdown failed: %s", exc)
+
+    async def _supervise(self) -> None:
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(self._control_loop(), name="control_loop")
+            tg.create_task(self._telemetry_loop(), name="telemetry_loop")
+            tg.create_task(self._failsafe_loop(), name="failsafe_loop")
+            tg.create_task(self._link_loop(), name="link_loop")
+
+    # ------------------------------------------------------------------ logging helpers
+    def log_event(self, t_s: float, kind: str, **fields: Any) -> None:
+        self.flightlog.write("/event", t_s, {"t_s": t_s, "kind": kind, **fields})
+
+    def log_report(self, report: dict[str, Any]) -> None:
+        self.flightlog.write("/drop_report", time.monotonic(), dict(report))
+
+    # ------------------------------------------------------------------ loops
+    async def _control_loop(self) -> None:
+        cfg = self.config
+        timeout_s = cfg.failsafe.stale_mocap_timeout_s
+        vehicle, law, flog = self.vehicle, self.law, self.flightlog
+        while True:
+            rp = await self.mocap.wait_pose(timeout_s)
+            if rp is None:
+                if self.controlling and self.failsafe is None:
+                    self._trigger_failsafe("stale_mocap")
+                continue
+            p, t = rp.pose, rp.t_rx_s
+            if self.controlling and self.failsafe is None and vehicle.link_up:
+                out = law.step(p.z_m, (p.x_m, p.y_m), t)
+                self._send(out)
+                flog.write("/setpoint", t, out.setpoint.to_log())
+                flog.write("/dob", t, out.dob.to_log())
+                self._log_limits(t, out)
+                if law.drop_window_done:
+                    self.window_done.set()
+            vehicle.send_vision(p)
+            self.watchdog.feed()
+            self.samples += 1
+            flog.write(
+                "/pose",
+                t,
+                {
+                    "t_s": t,
+                    "seq": p.seq,
+                    "x_m": p.x_m,
+                    "y_m": p.y_m,
+                    "z_m": p.z_m,
+                    "qw": p.qw,
+                    "qx": p.qx,
+                    "qy": p.qy,
+                    "qz": p.qz,
+                },
+            )
+            self._update_hovering(p.z_m, t)
+
+    def _send(self, out: ControlOutput) -> None:
+        sp = out.setpoint
+        if sp.mode == "thrust":
+            self.vehicle.send_attitude(
+                roll_deg=sp.roll_deg,
+                pitch_deg=sp.pitch_deg,
+                yaw_deg=sp.yaw_deg,
+                thrust=sp.thrust_norm,
+            )
+        else:
+            self.vehicle.send_position_ned(
+                north_m=sp.x_ned_m, east_m=sp.y_ned_m, down_m=sp.z_ned_m, yaw_deg=sp.yaw_deg
+            )
+
+    def _log_limits(self, t: float, out: ControlOutput) -> None:
+        now = set(out.limits)
+        for name in now - self._active_limits:
+            self.log_event(t, "limit", limit=name, state="on")
+            log.info("limit %s active", name)
+        for name in self._active_limits - now:
+            self.log_event(t, "limit", limit=name, state="off")
+        self._active_limits = now
+
+    def _update_hovering(self, z_m: float, t: float) -> None:
+        if self._z_prev is not None and t > self._z_prev[1]:
+            raw = (z_m - self._z_prev[0]) / (t - self._z_prev[1])
+            self._vz_f += 0.1 * (raw - self._vz_f)
+        self._z_prev = (z_m, t)
+        h = self.config.hover
+        ok = (
+            self.controlling
+            and abs(z_m - self.law.z_ref_m) <= h.tolerance_m
+            and abs(self._vz_f) <= h.max_speed_m_s
+        )
+        if not ok:
+            self._steady_since = None
+        elif self._steady_since is None:
+            self._steady_since = t
+        self.hovering = self._steady_since is not None and t - self._steady_since >= h.steady_s
+
+    async def _telemetry_loop(self) -> None:
+        while True:
+            await asyncio.sleep(0.05)
+            t = time.monotonic()
+            self.flightlog.write("/telemetry", t, {**self.vehicle.state.to_log(), "t_s": t})
+
+    def _trigger_failsafe(self, reason: str) -> None:
+        self.failsafe = reason
+        self.controlling = False
+        self.hovering = False
+        self.law.set_dob("none")
+        age = self.mocap.age_s()
+        self.log_event(
+            time.monotonic(),
+            "failsafe",
+            reason=reason,
+            action=self.config.failsafe.stale_mocap_action,
+            mocap_age_s=None if math.isinf(age) else age,
+        )
+        log.error("failsafe: %s; handing control back to the autopilot", reason)
+        self._failsafe_wakeup.set()
+
+    async def _failsafe_loop(self) -> None:
+        while True:
+            await self._failsafe_wakeup.wait()
+            self._failsafe_wakeup.clear()
+            try:
+                if (
+                    self.failsafe == "stale_mocap"
+                    and self.config.failsafe.stale_mocap_action == "land"
+                ):
+                    await self.vehicle.land()
+                else:
+                    await self.vehicle.stop_offboard_hold()
+            except Exception as exc:
+                log.error("failsafe action failed: %s", exc)
+
+    async def _link_loop(self) -> None:
+        vehicle = self.vehicle
+        while True:
+            await vehicle.link_changed.wait()
+            vehicle.link_changed.clear()
+            t = time.monotonic()
+            if not vehicle.link_up:
+                was = self.controlling
+                self.controlling = False
+                self.hovering = False
+                self.failsafe = "link_lost"
+                self.log_event(t, "failsafe", reason="link_lost", was_controlling=was)
+                self._resume_after = was
+                continue
+            self.log_event(t, "link_restored", reconnects=vehicle.reconnects)
+            if self.failsafe == "link_lost":
+                self.failsafe = None
+            if (
+                getattr(self, "_resume_after", False)
+                and self.config.failsafe.resume_offboard_after_reconnect
+            ):
+                try:
+                    await self._enter_offboard(self.law.z_ref_m)
+                    self.log_event(time.monotonic(), "mode", action="offboard_resumed")
+                except Exception as exc:
+                    log.error("resuming offboard after reconnect failed: %s", exc)
+
+    # ------------------------------------------------------------------ flight sequencing
+    async def _enter_offboard(self, z_ref_m: float) -> None:
+        rp = self.mocap.latest
+        assert rp is not None
+        p = rp.pose
+        _, _, _, _, _, yaw = pose_to_ned(p)
+        self.law.set_dob("none")
+        self.law.set_reference(z_ref_m=z_ref_m, x_m=p.x_m, y_m=p.y_m, yaw_deg=math.degrees(yaw))
+        self.law.engage(z_m=p.z_m, xy_m=(p.x_m, p.y_m), thrust_norm=self.vehicle.hover_thrust)
+        self.controlling = True  # setpoints stream from the next pose on
+        await asyncio.sleep(0.3)  # > 2 Hz before the switch (30 setpoints at 100 Hz)
+        await self.vehicle.start_offboard()
+        async with asyncio.timeout(3.0):
+            await _wait_until(lambda: self.vehicle.state.flight_mode == "OFFBOARD")
+        self.log_event(time.monotonic(), "mode", action="offboard", z_ref_m=z_ref_m)
+
+    def _above(self, z_m: float) -> bool:
+        lp = self.mocap.latest
+        return lp is not None and lp.pose.z_m >= z_m
+
+    def _mocap_fresh(self) -> bool:
+        return self.mocap.age_s() <= self.config.failsafe.stale_mocap_timeout_s
+
+    async def takeoff(self, req: TakeoffRequest) -> dict[str, Any]:
+        if self.busy:
+            return _refuse("busy", f"{self.busy} in progress")
+        if not self._mocap_fresh():
+            return _refuse("failsafe", "no fresh mocap pose")
+        if not self.vehicle.link_up:
+            return _refuse("failsafe", "MAVLink link down")
+        self.busy = "takeoff"
+        h = self.config.hover
+        try:
+            async with asyncio.timeout(h.takeoff_timeout_s):
+                st = self.vehicle.state
+                if not st.armed or st.landed_state == "ON_GROUND":
+                    assert self.mocap.latest is not None
+                    self._z_ground = self.mocap.latest.pose.z_m
+                    await self.vehicle.arm()
+                    await self.vehicle.takeoff(req.alt_m)
+                    target = self._z_ground + req.alt_m - 0.1
+                    await _wait_until(lambda: self._above(target) and st.landed_state == "IN_AIR")
+                    await asyncio.sleep(1.0)
+                self.failsafe = None
+                await self._enter_offboard(self._z_ground + req.alt_m)
+                await asyncio.sleep(h.settle_s)
+                await _wait_until(lambda: self.hovering)
+        except TimeoutError:
+            return {**_refuse("aborted", "takeoff did not settle in time"), "accepted": True}
+        except Exception as exc:
+            log.exception("takeoff failed")
+            return {**_refuse("aborted", f"takeoff failed: {exc}"), "accepted": True}
+        finally:
+            self.busy = None
+        return {"accepted": True, "completed": True, "code": "ok", "error": None}
+
+    async def drop(self, req: DropRequest) -> dict[str, Any]:
+        return await run_drop(self, req.mass_kg, req.dob, req.method)
+
+    async def land(self, req: LandRequest) -> dict[str, Any]:
+        if self.busy:
+            return _refuse("busy", f"{self.busy} in progress")
+        self.busy = "land"
+        try:
+            self.controlling = False
+            self.hovering = False
+            self.law.set_dob("none")
+            if self.vehicle.state.flight_mode == "OFFBOARD":
+                with contextlib.suppress(Exception):
+                    await self.vehicle.offboard.stop()
+            await self.vehicle.land()
+            self.log_event(time.monotonic(), "mode", action="land")
+            async with asyncio.timeout(self.config.hover.takeoff_timeout_s):
+                await _wait_until(lambda: self.vehicle.state.landed_state == "ON_GROUND")
+            self.failsafe = None
+        except Exception as exc:
+            log.exception("land failed")
+            return {**_refuse("aborted", f"land failed: {exc}"), "accepted": True}
+        finally:
+            self.busy = None
+        return {"accepted": True, "completed": True, "code": "ok", "error": None}
+
+    async def status(self, req: StatusRequest) -> dict[str, Any]:
+        st = self.vehicle.state
+        lp = self.mocap.latest
+        return {
+            "accepted": True,
+            "completed": True,
+            "code": "ok",
+            "armed": st.armed,
+            "flight_mode": st.flight_mode,
+            "landed_state": st.landed_state,
+            "alt_m": None if lp is None else lp.pose.z_m - self._z_ground,
+            "hovering": self.hovering,
+            "payload_released": self.payload_released,
+            "failsafe": self.failsafe,
+            "log": str(self.log_path) if self.log_path else None,
+            "controlling": self.controlling,
+            "busy": self.busy,
+            "mode": self.config.control.mode,
+            "dob": self.law.dob_mode,
+            "autopilot": self.vehicle.autopilot,
+            "hover_thrust": self.vehicle.hover_thrust,
+            "link_up": self.vehicle.link_up,
+            "reconnects": self.vehicle.reconnects,
+            "mocap_age_s": None if lp is None else self.mocap.age_s(),
+            "mocap": self.mocap.stats(),
+            "samples": self.samples,
+            "setpoints_sent": self.vehicle.setpoints_sent,
+            "vision_sent": self.vehicle.vision_sent,
+            "torch_loaded": "torch" in sys.modules,
+        }

@@ -1,0 +1,1 @@
+"""Example mission scripts (run with ``python -m mission.examples.<name>``)."""
