@@ -38,7 +38,7 @@ import numpy.typing as npt
 from companion.daemon.config import CompanionConfig, DobMode
 from companion.daemon.control_law import ControlLaw
 from companion.daemon.dob_design import DobDesign, design_for_mode
-from companion.predictor.labels import DropTrace
+from companion.predictor.labels import DropTrace, trace_from_messages
 from sitl import mav
 from sitl.config import PlantConfig
 from sitl.vehicle import SimVehicle, quat_from_euler
@@ -94,34 +94,6 @@ class DropFlight:
     def trace(self) -> DropTrace:
         """The in-memory :class:`DropTrace` (same content as read back from the log)."""
         return trace_from_messages(self.messages.get("/dob", []), self.messages.get("/event", []))
-
-
-def trace_from_messages(
-    dob: list[dict[str, Any]], events: list[dict[str, Any]], *, meta: dict[str, Any] | None = None
-) -> DropTrace:
-    """Build a :class:`DropTrace` from ``/dob`` and ``/event`` message dicts."""
-    drops = [e for e in events if e.get("kind") == "drop_command"]
-    if not drops:
-        raise ValueError("no drop_command event")
-    if not dob:
-        raise ValueError("no /dob samples")
-    mass = drops[0].get("mass_kg")
-
-    def col(name: str) -> npt.NDArray[np.float64]:
-        return np.array(
-            [math.nan if m.get(name) is None else float(m[name]) for m in dob], dtype=np.float64
-        )
-
-    return DropTrace(
-        t_s=col("t_s"),
-        z_m=col("z_m"),
-        u_a2=col("u_a2"),
-        d_hat_a=col("d_hat_a"),
-        t_drop_s=float(drops[0]["t_s"]),
-        mode=str(dob[0].get("mode", "thrust")),
-        mass_kg=None if mass is None else float(mass),
-        meta=dict(meta or {}),
-    )
 
 
 class _Recorder:

@@ -22,14 +22,24 @@ ArduPilot: C-cast), SET_ATTITUDE_TARGET, SET_POSITION_TARGET_LOCAL_NED, VISION_P
 ODOMETRY, TIMESYNC. Messages addressed to another system are ignored. A command the vehicle
 raises on is acked MAV_RESULT_FAILED and logged; the endpoint never dies on input.
 
-What MAVSDK 4.1 needed that was not obvious (see also ``docs/../shared/notes/mavlink-facts.md``):
+What MAVSDK 4.1 needed or did that was not obvious (checked against the installed 4.1.0; see
+also ``/work/shared/notes/mavlink-facts.md``):
 
-- SYS_STATUS must report gyro, accel, mag, GPS and PRE-ARM-CHECK sensors present, enabled and
-  healthy: MAVSDK derives ``is_local_position_ok`` and ``is_global_position_ok`` from the GPS
-  bit and ``is_armable`` from the pre-arm bit; HOME_POSITION gives ``is_home_position_ok``.
-- On connect MAVSDK asks for HOME_POSITION and AUTOPILOT_VERSION with REQUEST_MESSAGE (NaN in
-  the unused params) and for stream rates with SET_MESSAGE_INTERVAL; unanswered, it retries.
-- Parameter values must use the flavour's encoding (PX4: INT32 bits in the float field).
+- Health: SYS_STATUS reports gyro, accel, mag, GPS and PRE-ARM-CHECK present, enabled and
+  healthy. The GPS bit gives ``is_global_position_ok`` (tried: without it that flag stays
+  false while ``is_local_position_ok`` is still true from LOCAL_POSITION_NED), the pre-arm bit
+  ``is_armable``, HOME_POSITION ``is_home_position_ok``.
+- On connect it sends REQUEST_MESSAGE for HOME_POSITION and AUTOPILOT_VERSION with NaN in every
+  unused param, and SET_MESSAGE_INTERVAL for the streams its telemetry plugin uses.
+- PX4: ``action.set_takeoff_altitude`` is a PARAM_SET of MIS_TAKEOFF_ALT (REAL32) and
+  ``action.takeoff`` a NAV_TAKEOFF with *all seven params NaN*. ArduPilot: takeoff altitude is
+  kept in MAVSDK; ``action.takeoff`` sends DO_SET_MODE(1, 4 = GUIDED) and then NAV_TAKEOFF
+  with param7 = altitude and 0 elsewhere. ``offboard.start`` on ArduPilot is GUIDED as well.
+- Parameter values must use the flavour's encoding (PX4: INT32 bits in the float field;
+  ArduPilot: C cast), or MAVSDK's ``get_param_int`` returns garbage.
+- ``offboard.set_attitude`` takes ``Attitude(..., thrust_value=)`` (not ``thrust``).
+- The endpoint resets pymavlink's parser at every datagram: its stream parser otherwise lets
+  one truncated datagram swallow the next, good, one (a command then goes unanswered).
 """
 
 from __future__ import annotations
@@ -40,19 +50,18 @@ import select
 import socket
 import struct
 import time
-from collections import deque
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl.faults import FaultInjector
+from sitl.mavlink_link import LinkStats, MavlinkLink, Stream
 from sitl.mavlink_messages import TelemetryBuilder
 from sitl.params import ParamStore
 from sitl.vehicle import VehicleState
 
-__all__ = ["LinkStats", "MavlinkEndpoint", "VehicleLike"]
+__all__ = ["MavlinkEndpoint", "VehicleLike"]
 
 _log = logging.getLogger(__name__)
 
@@ -66,7 +75,6 @@ _RESULT_ACCEPTED = 0
 _RESULT_DENIED = 2
 _RESULT_UNSUPPORTED = 3
 _RESULT_FAILED = 4
-_UDP_MAX_B = 65535
 
 
 class VehicleLike(Protocol):
@@ -95,86 +103,6 @@ class VehicleLike(Protocol):
     def state(self) -> VehicleState: ...
 
     def heartbeat_fields(self) -> tuple[int, int, int, int, int]: ...
-
-
-@dataclass
-class LinkStats:
-    """Counters of one link (for the events file and tests)."""
-
-    sent: int = 0
-    received: int = 0
-    dropped_out: int = 0
-    dropped_in: int = 0
-    bad_in: int = 0
-
-
-@dataclass
-class _Stream:
-    interval_s: float
-    default_interval_s: float
-    next_s: float = 0.0
-
-
-@dataclass
-class _Link:
-    """One UDP link: local socket, encoder/parser, streams and fault delay queues."""
-
-    name: str
-    sock: socket.socket
-    remote: tuple[str, int]
-    mav: Any
-    faults: FaultInjector
-    streams: dict[int, _Stream]
-    stats: LinkStats = field(default_factory=LinkStats)
-    out_queue: deque[tuple[float, bytes]] = field(default_factory=deque)
-    in_queue: deque[tuple[float, bytes]] = field(default_factory=deque)
-    peer_seen: bool = False
-
-    # pymavlink's MAVLink object calls file.write(buf) for every packed message.
-    def write(self, buf: bytes) -> None:
-        now_s = time.monotonic()
-        if self.faults.drop_packet(now_s=now_s):
-            self.stats.dropped_out += 1
-            return
-        latency_s = self.faults.latency_s(now_s=now_s)
-        if latency_s > 0.0 or self.out_queue:
-            self.out_queue.append((now_s + latency_s, bytes(buf)))
-            return
-        self._sendto(buf)
-
-    def _sendto(self, buf: bytes) -> None:
-        try:
-            self.sock.sendto(buf, self.remote)
-            self.stats.sent += 1
-        except OSError:  # nobody listening yet (ECONNREFUSED) or buffer full: UDP drops it
-            pass
-
-    def flush_delayed(self, now_s: float) -> None:
-        while self.out_queue and self.out_queue[0][0] <= now_s:
-            self._sendto(self.out_queue.popleft()[1])
-
-    def read_datagrams(self, now_s: float) -> list[bytes]:
-        """Non-blocking: every datagram that is due (after loss and latency faults)."""
-        due: list[bytes] = []
-        while True:
-            try:
-                data, _addr = self.sock.recvfrom(_UDP_MAX_B)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:  # ICMP port unreachable from an earlier send
-                continue
-            self.stats.received += 1
-            if self.faults.drop_packet(now_s=now_s):
-                self.stats.dropped_in += 1
-                continue
-            latency_s = self.faults.latency_s(now_s=now_s)
-            if latency_s > 0.0 or self.in_queue:
-                self.in_queue.append((now_s + latency_s, data))
-            else:
-                due.append(data)
-        while self.in_queue and self.in_queue[0][0] <= now_s:
-            due.append(self.in_queue.popleft()[1])
-        return due
 
 
 # (message id, API-link rate Hz, GCS-link rate Hz)
@@ -222,7 +150,7 @@ class MavlinkEndpoint:
         self._emit = emit if emit is not None else (lambda _event: None)
         self._telemetry = TelemetryBuilder(autopilot=autopilot)
         self._byte_wise = autopilot == "px4"
-        self._pending_acks: dict[int, tuple[_Link, int, int]] = {}
+        self._pending_acks: dict[int, tuple[MavlinkLink, int, int]] = {}
         self._after_ack: list[int] = []
         self.counts: dict[str, int] = {}
         self._links = [
@@ -232,15 +160,15 @@ class MavlinkEndpoint:
 
     # -- set-up ---------------------------------------------------------------------------
 
-    def _open_link(self, name: str, host: str, port: int, rate_column: int) -> _Link:
+    def _open_link(self, name: str, host: str, port: int, rate_column: int) -> MavlinkLink:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.bind((host, 0))
         sock.setblocking(False)
         streams = {}
         for msg_id, api_hz, gcs_hz in _DEFAULT_STREAMS:
             interval_s = 1.0 / (api_hz if rate_column == 0 else gcs_hz)
-            streams[msg_id] = _Stream(interval_s=interval_s, default_interval_s=interval_s)
-        link = _Link(
+            streams[msg_id] = Stream(interval_s=interval_s, default_interval_s=interval_s)
+        link = MavlinkLink(
             name=name,
             sock=sock,
             remote=(host, port),
@@ -297,7 +225,7 @@ class MavlinkEndpoint:
                 self._send_message(link, msg_id, state)
             link.flush_delayed(now_s)
 
-    def _parse(self, link: _Link, data: bytes) -> None:
+    def _parse(self, link: MavlinkLink, data: bytes) -> None:
         # Each UDP datagram holds whole frames: start every datagram with a fresh parser state,
         # so a truncated or garbage datagram cannot swallow the next good one.
         link.mav.buf = bytearray()
@@ -322,10 +250,12 @@ class MavlinkEndpoint:
         self.counts[key] = self.counts.get(key, 0) + 1
 
     def _for_us(self, msg: Any) -> bool:
-        target = getattr(msg, "target_system", 0)
-        return target in (0, self._sysid)
+        """Broadcast or addressed to this system (and, when given, to component 1)."""
+        if getattr(msg, "target_system", 0) not in (0, self._sysid):
+            return False
+        return getattr(msg, "target_component", 0) in (0, 1)
 
-    def _dispatch(self, link: _Link, msg: Any) -> None:
+    def _dispatch(self, link: MavlinkLink, msg: Any) -> None:
         kind = msg.get_type()
         if kind == "HEARTBEAT":
             if not link.peer_seen:
@@ -340,19 +270,20 @@ class MavlinkEndpoint:
 
     # -- commands -------------------------------------------------------------------------
 
-    def _on_command_long(self, link: _Link, msg: Any) -> None:
+    def _on_command_long(self, link: MavlinkLink, msg: Any) -> None:
         params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
                   msg.param7]
         self._command(link, msg, int(msg.command), [float(p) for p in params])
 
-    def _on_command_int(self, link: _Link, msg: Any) -> None:
+    def _on_command_int(self, link: MavlinkLink, msg: Any) -> None:
         params = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y),
                   msg.z]
         self._command(link, msg, int(msg.command), [float(p) for p in params])
 
-    def _command(self, link: _Link, msg: Any, command: int, params: list[float]) -> None:
+    def _command(self, link: MavlinkLink, msg: Any, command: int, params: list[float]) -> None:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         result = self._local_command(link, command, params)
+        local = result is not None
         if result is None:
             try:
                 result = int(self._vehicle.handle_command_long(command, params))
@@ -360,15 +291,16 @@ class MavlinkEndpoint:
                 _log.exception("vehicle failed on command %d %s", command, params)
                 result = _RESULT_FAILED
             self._pending_acks[command] = (link, *src)
-            self._emit({"kind": "command", "link": link.name, "command": command,
-                        "name": _command_name(command), "params": _json_floats(params),
-                        "result": result, "result_name": _result_name(result)})
+        self._emit({"kind": "command", "link": link.name, "command": command,
+                    "name": _command_name(command), "params": _json_floats(params),
+                    "result": result, "result_name": _result_name(result),
+                    "endpoint_handled": local})
         self._ack(link, command, result, src)
         for msg_id in self._after_ack:  # requested messages follow the ACK, as PX4 does
             self._send_message(link, msg_id, self._vehicle.state())
         self._after_ack.clear()
 
-    def _ack(self, link: _Link, command: int, result: int, src: tuple[int, int]) -> None:
+    def _ack(self, link: MavlinkLink, command: int, result: int, src: tuple[int, int]) -> None:
         link.mav.command_ack_send(command, result, 0, 0, src[0], src[1])
 
     def _send_deferred_acks(self) -> None:
@@ -380,7 +312,7 @@ class MavlinkEndpoint:
                         "name": _command_name(command), "result": result,
                         "result_name": _result_name(result)})
 
-    def _local_command(self, link: _Link, command: int, params: list[float]) -> int | None:
+    def _local_command(self, link: MavlinkLink, command: int, params: list[float]) -> int | None:
         """Commands the endpoint answers itself; ``None`` for the vehicle's."""
         if command == _CMD_SET_MESSAGE_INTERVAL:
             return self._set_message_interval(link, params[0], params[1])
@@ -402,14 +334,14 @@ class MavlinkEndpoint:
             return _RESULT_ACCEPTED
         return None
 
-    def _set_message_interval(self, link: _Link, msg_id_f: float, interval_us: float) -> int:
+    def _set_message_interval(self, link: MavlinkLink, msg_id_f: float, interval_us: float) -> int:
         msg_id = _as_int(msg_id_f)
         if msg_id is None or not math.isfinite(interval_us):
             return _RESULT_DENIED
         if msg_id not in link.streams:
             if not self._can_send(msg_id):
                 return _RESULT_UNSUPPORTED
-            link.streams[msg_id] = _Stream(interval_s=-1.0, default_interval_s=-1.0)
+            link.streams[msg_id] = Stream(interval_s=-1.0, default_interval_s=-1.0)
         stream = link.streams[msg_id]
         if interval_us < 0:
             stream.interval_s = -1.0  # -1: stop the stream
@@ -423,7 +355,7 @@ class MavlinkEndpoint:
     def _can_send(self, msg_id: int) -> bool:
         return self._telemetry.can_build(msg_id)
 
-    def _send_message(self, link: _Link, msg_id: int, state: VehicleState) -> None:
+    def _send_message(self, link: MavlinkLink, msg_id: int, state: VehicleState) -> None:
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             msg = self._telemetry.heartbeat(link.mav, self._vehicle.heartbeat_fields())
         else:
@@ -433,19 +365,19 @@ class MavlinkEndpoint:
 
     # -- parameters -----------------------------------------------------------------------
 
-    def _param_value(self, link: _Link, name: str, value: float, ptype: int, index: int) -> None:
+    def _param_value(self, link: MavlinkLink, name: str, value: float, ptype: int, index: int) -> None:
         encoded = value
         if ptype == mavlink.MAV_PARAM_TYPE_INT32 and self._byte_wise:
             encoded = struct.unpack("<f", struct.pack("<i", int(value)))[0]
         count = len(self._vehicle.params)
         link.mav.param_value_send(name.encode(), encoded, ptype, count, index)
 
-    def _on_param_request_list(self, link: _Link, msg: Any) -> None:
+    def _on_param_request_list(self, link: MavlinkLink, msg: Any) -> None:
         params = self._vehicle.params
         for index, (name, value, ptype) in enumerate(params.list()):
             self._param_value(link, name, value, ptype, index)
 
-    def _on_param_request_read(self, link: _Link, msg: Any) -> None:
+    def _on_param_request_read(self, link: MavlinkLink, msg: Any) -> None:
         params = self._vehicle.params
         name = _param_name(msg.param_id)
         entry = params.by_index(msg.param_index) if msg.param_index >= 0 else None
@@ -457,7 +389,7 @@ class MavlinkEndpoint:
         self._param_value(link, entry.name, entry.value, entry.param_type,
                           params.index_of(entry.name))
 
-    def _on_param_set(self, link: _Link, msg: Any) -> None:
+    def _on_param_set(self, link: MavlinkLink, msg: Any) -> None:
         params = self._vehicle.params
         name = _param_name(msg.param_id)
         if name not in params:
@@ -474,7 +406,7 @@ class MavlinkEndpoint:
 
     # -- setpoints and vision -------------------------------------------------------------
 
-    def _on_set_attitude_target(self, link: _Link, msg: Any) -> None:
+    def _on_set_attitude_target(self, link: MavlinkLink, msg: Any) -> None:
         self._count("set_attitude_target")
         self._vehicle.set_attitude_target(
             q_wxyz=tuple(float(v) for v in msg.q),
@@ -482,7 +414,7 @@ class MavlinkEndpoint:
             type_mask=int(msg.type_mask),
         )
 
-    def _on_set_position_target_local_ned(self, link: _Link, msg: Any) -> None:
+    def _on_set_position_target_local_ned(self, link: MavlinkLink, msg: Any) -> None:
         if int(msg.coordinate_frame) != mavlink.MAV_FRAME_LOCAL_NED:
             self._count("set_position_target_local_ned_bad_frame")
             return
@@ -494,7 +426,7 @@ class MavlinkEndpoint:
             yaw_rad=float(msg.yaw), type_mask=int(msg.type_mask),
         )
 
-    def _on_vision_position_estimate(self, link: _Link, msg: Any) -> None:
+    def _on_vision_position_estimate(self, link: MavlinkLink, msg: Any) -> None:
         self._count("vision_position_estimate")
         self._vehicle.receive_vision_pose(
             x_ned_m=float(msg.x), y_ned_m=float(msg.y), z_ned_m=float(msg.z),
@@ -502,7 +434,7 @@ class MavlinkEndpoint:
             usec=int(msg.usec),
         )
 
-    def _on_odometry(self, link: _Link, msg: Any) -> None:
+    def _on_odometry(self, link: MavlinkLink, msg: Any) -> None:
         self._count("odometry")
         roll_rad, pitch_rad, yaw_rad = _euler(*(float(v) for v in msg.q))
         self._vehicle.receive_vision_pose(
@@ -510,11 +442,11 @@ class MavlinkEndpoint:
             roll_rad=roll_rad, pitch_rad=pitch_rad, yaw_rad=yaw_rad, usec=int(msg.time_usec),
         )
 
-    def _on_timesync(self, link: _Link, msg: Any) -> None:
+    def _on_timesync(self, link: MavlinkLink, msg: Any) -> None:
         if msg.tc1 == 0:
             link.mav.timesync_send(time.monotonic_ns(), msg.ts1)
 
-    _handlers: ClassVar[dict[str, Callable[[MavlinkEndpoint, _Link, Any], None]]] = {
+    _handlers: ClassVar[dict[str, Callable[[MavlinkEndpoint, MavlinkLink, Any], None]]] = {
         "COMMAND_LONG": _on_command_long,
         "COMMAND_INT": _on_command_int,
         "PARAM_REQUEST_LIST": _on_param_request_list,

@@ -38,6 +38,7 @@ NOW_S = 1_767_225_600.0
 BODY: dict[str, Any] = {
     "v": 1,
     "cmd": "drop",
+    "vehicle": "drone1",
     "mass_kg": 0.095,
     "dob": "hybrid",
     "request_id": "r1",
@@ -175,8 +176,8 @@ def test_sign_request_adds_auth_and_keeps_body() -> None:
 
 
 def test_sign_request_mac_matches_independent_hmac() -> None:
-    """The MAC is HMAC-SHA256 over canonical {"body", "nonce", "ts"[, "vehicle"]}, checked with
-    hmac directly."""
+    """The MAC is HMAC-SHA256 over canonical {"body", "nonce", "ts"}, checked with hmac
+    directly."""
     import hashlib
     import hmac
 
@@ -187,10 +188,11 @@ def test_sign_request_mac_matches_independent_hmac() -> None:
     nonce = "abcdefghijklmnop"
     signed = sign_request(BODY, TOKEN, now_s=NOW_S, nonce=nonce)
     assert signed["auth"]["mac"] == reference({"body": BODY, "nonce": nonce, "ts": NOW_S})
-    bound = sign_request(BODY, TOKEN, vehicle="drone1", now_s=NOW_S, nonce=nonce)
-    assert bound["auth"]["mac"] == reference(
-        {"body": BODY, "nonce": nonce, "ts": NOW_S, "vehicle": "drone1"}
-    )
+    unnamed = {k: v for k, v in BODY.items() if k != "vehicle"}
+    named = sign_request(unnamed, TOKEN, vehicle="drone1", now_s=NOW_S, nonce=nonce)
+    assert named == signed  # vehicle= fills in the body's vehicle field before signing
+    with pytest.raises(ValueError):
+        sign_request(BODY, TOKEN, vehicle="drone2")
 
 
 def test_sign_request_random_nonces_differ() -> None:
@@ -238,7 +240,14 @@ def test_authenticator_refuses_tampered_body() -> None:
     """Changing any signed field (vehicle, command, parameters) after signing is 'bad_token'."""
     check = RequestAuthenticator(TOKEN, clock=FakeClock())
     signed = sign_request(BODY, TOKEN, now_s=NOW_S)
-    for change in ({"cmd": "land"}, {"mass_kg": 0.5}, {"dob": "none"}, {"extra": 1}):
+    changes: list[dict[str, Any]] = [
+        {"vehicle": "drone2"},
+        {"cmd": "land"},
+        {"mass_kg": 0.5},
+        {"dob": "none"},
+        {"extra": 1},
+    ]
+    for change in changes:
         assert check({**signed, **change}) == REFUSAL_BAD_TOKEN, change
     tampered_ts = {**signed, "auth": {**signed["auth"], "ts": NOW_S + 1.0}}
     assert check(tampered_ts) == REFUSAL_BAD_TOKEN
@@ -249,16 +258,18 @@ def test_authenticator_refuses_tampered_body() -> None:
 
 
 def test_authenticator_binds_vehicle_name() -> None:
-    """The vehicle name is part of the MAC: a request signed for drone2 (or for no vehicle) fails
-    on drone1 even with the same token; a body naming another vehicle is refused too."""
+    """With vehicle= set, a correctly signed request for another vehicle, or one that names no
+    vehicle, is refused even with the same token."""
     check = RequestAuthenticator(TOKEN, vehicle="drone1", clock=FakeClock())
-    assert check(sign_request(BODY, TOKEN, vehicle="drone2", now_s=NOW_S)) == REFUSAL_BAD_TOKEN
-    assert check(sign_request(BODY, TOKEN, now_s=NOW_S)) == REFUSAL_BAD_TOKEN
-    other = sign_request({**BODY, "vehicle": "drone2"}, TOKEN, vehicle="drone1", now_s=NOW_S)
-    assert check(other) == REFUSAL_BAD_TOKEN
-    assert check(sign_request(BODY, TOKEN, vehicle="drone1", now_s=NOW_S)) is None
-    unbound = RequestAuthenticator(TOKEN, clock=FakeClock())
-    assert unbound(sign_request(BODY, TOKEN, vehicle="drone1", now_s=NOW_S)) == REFUSAL_BAD_TOKEN
+    assert check(sign_request({**BODY, "vehicle": "drone2"}, TOKEN, now_s=NOW_S)) == (
+        REFUSAL_BAD_TOKEN
+    )
+    unnamed = {k: v for k, v in BODY.items() if k != "vehicle"}
+    assert check(sign_request(unnamed, TOKEN, now_s=NOW_S)) == REFUSAL_BAD_TOKEN
+    assert check(sign_request(unnamed, TOKEN, vehicle="drone1", now_s=NOW_S)) is None
+    assert check(sign_request(BODY, TOKEN, now_s=NOW_S)) is None
+    unbound = RequestAuthenticator(TOKEN, clock=FakeClock())  # no vehicle check at all
+    assert unbound(sign_request(unnamed, TOKEN, now_s=NOW_S)) is None
 
 
 def test_authenticator_refuses_replayed_request() -> None:

@@ -157,7 +157,7 @@ def test_daemon_sitl_px4_thrust_standard_drop(px4_flight: Flight) -> None:
     )
     assert not [e for e in px4_flight.sitl.read_events() if e.get("kind") == "payload_released"]
     rc, rep = px4_flight.mission("drop", "0.095", "--dob", "standard", timeout_s=60)
-    assert rc == 0, rep
+    assert rc == 0, (rep["code"], rep["error"])
     assert rep["accepted"]
     assert rep["completed"]
     assert rep["dob"] == "standard"

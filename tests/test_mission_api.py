@@ -331,7 +331,8 @@ async def test_mission_api_auth_replay_refused() -> None:
     from companion.daemon.auth import sign_request
 
     async for d in _serve(FakeHandler(), authenticator=_authenticator()):
-        body = sign_request({"v": 1, "cmd": "takeoff", "vehicle": "drone1", "alt_m": 1.0}, _TOKEN)
+        body = {"v": 1, "cmd": "takeoff", "vehicle": "drone1", "alt_m": 1.0}
+        body = sign_request(body, _TOKEN, vehicle="drone1")
         payload = json.dumps(body).encode()
         key = "companion/drone1/takeoff"
         first = await asyncio.to_thread(raw_query, d.connect, key, payload)

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import logging
 import time
+import warnings
 from dataclasses import dataclass, field, replace
 from typing import Protocol
 
@@ -159,7 +160,10 @@ def _solve(problem: cp.Problem, solvers: tuple[str, ...]) -> str:
     last = "not run"
     for name in solvers:
         try:
-            problem.solve(solver=name)
+            with warnings.catch_warnings():
+                # "Solution may be inaccurate": every result is re-checked independently.
+                warnings.simplefilter("ignore", UserWarning)
+                problem.solve(solver=name)
         except cp.error.SolverError as exc:
             last = f"{name}: {exc}"
             continue

@@ -237,7 +237,8 @@ def sign_request(
     """Return a copy of ``body`` with an ``auth`` block ``{ts, nonce, mac}``.
 
     ``vehicle``: when given, set as the body's ``"vehicle"`` field before signing
-    (``ValueError`` if the body already names another vehicle). ``now_s``: Unix time in seconds (default ``time.time()``).
+    (``ValueError`` if the body already names another vehicle). ``now_s``: Unix time in
+    seconds (default ``time.time()``).
     ``nonce``: 16 to 128 characters, unique per request (default 32 random hex digits). Any
     ``auth`` already in ``body`` is replaced. Raises ``ValueError`` for an empty token, a bad
     nonce, or a body that has no canonical JSON form (NaN, non-string keys, ...).
@@ -250,9 +251,8 @@ def sign_request(
     if not _NONCE_MIN_CHARS <= len(nonce) <= _NONCE_MAX_CHARS:
         raise ValueError(f"nonce must have {_NONCE_MIN_CHARS}..{_NONCE_MAX_CHARS} characters")
     signed = {k: v for k, v in body.items() if k != AUTH_FIELD}
-    if vehicle is not None:
-        if signed.setdefault("vehicle", vehicle) != vehicle:
-            raise ValueError(f"body names vehicle {signed['vehicle']!r}, not {vehicle!r}")
+    if vehicle is not None and signed.setdefault("vehicle", vehicle) != vehicle:
+        raise ValueError(f"body names vehicle {signed['vehicle']!r}, not {vehicle!r}")
     signed[AUTH_FIELD] = {"ts": ts, "nonce": nonce, "mac": _mac(key, signed, ts, nonce)}
     return signed
 

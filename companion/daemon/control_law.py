@@ -309,7 +309,9 @@ class ControlLaw:
     # ---------------------------------------------------------------- the per-sample step
     def step(self, z_m: float, xy_m: tuple[float, float], t_s: float) -> ControlOutput:
         """One control sample from a mocap pose (z up, m; xy mocap frame, m; t_s seconds)."""
-        dt_s = self.dt_s if self._last_t is None else max(1e-4, min(0.1, t_s - self._last_t))
+        # Discrete-time design: every sample is one Ts (the mocap rate), whatever the
+        # arrival jitter of the pose; t_s only stamps the logs and the drop window.
+        dt_s = self.dt_s
         self._last_t = t_s
         self._last_z = z_m
         limits: list[str] = []

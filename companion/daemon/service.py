@@ -234,7 +234,7 @@ class CompanionService:
                     "qz": p.qz,
                 },
             )
-            self._update_hovering(p.z_m, t)
+            self._update_hovering(p.z_m, p.t_us * 1e-6)
 
     def _send(self, out: ControlOutput) -> None:
         sp = out.setpoint
@@ -260,6 +260,7 @@ class CompanionService:
         self._active_limits = now
 
     def _update_hovering(self, z_m: float, t: float) -> None:
+        """``t``: the pose's capture time (s), so arrival jitter does not corrupt the speed."""
         if self._z_prev is not None and t > self._z_prev[1]:
             raw = (z_m - self._z_prev[0]) / (t - self._z_prev[1])
             self._vz_f += 0.1 * (raw - self._vz_f)

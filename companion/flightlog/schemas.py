@@ -35,8 +35,6 @@ SCHEMA_ENCODING = "jsonschema"
 #: MCAP message encoding of every channel.
 MESSAGE_ENCODING = "json"
 
-_NUM: dict[str, Any] = {"type": "number"}
-_NUM_OR_NULL: dict[str, Any] = {"type": ["number", "null"]}
 
 
 def _num(description: str) -> dict[str, Any]:

@@ -66,6 +66,7 @@ __all__ = [
     "compute_label",
     "lifted_model",
     "trace_from_log",
+    "trace_from_messages",
 ]
 
 _LOG = logging.getLogger(__name__)
@@ -229,25 +230,42 @@ def compute_label(
     )
 
 
+def trace_from_messages(
+    dob: list[dict[str, Any]], events: list[dict[str, Any]], *, meta: dict[str, Any] | None = None
+) -> DropTrace:
+    """Build a :class:`DropTrace` from ``/dob`` and ``/event`` message dicts (first drop)."""
+    drops = [e for e in events if e.get("kind") == "drop_command"]
+    if not drops:
+        raise ValueError("no drop_command event in /event")
+    if not dob:
+        raise ValueError("no /dob samples")
+    mass = drops[0].get("mass_kg")
+
+    def col(name: str) -> FloatArray:
+        return np.array(
+            [np.nan if m.get(name) is None else float(m[name]) for m in dob], dtype=np.float64
+        )
+
+    return DropTrace(
+        t_s=col("t_s"),
+        z_m=col("z_m"),
+        u_a2=col("u_a2"),
+        d_hat_a=col("d_hat_a"),
+        t_drop_s=float(drops[0]["t_s"]),
+        mode=str(dob[0].get("mode", "thrust")),
+        mass_kg=None if mass is None else float(mass),
+        meta=dict(meta or {}),
+    )
+
+
 def trace_from_log(path: Path) -> DropTrace:
-    """Read a daemon/simflight MCAP log into a :class:`DropTrace` (``/dob`` and ``/event``)."""
+    """Read a daemon/simflight MCAP log (``/dob``, ``/event``, ``/config``) into a trace."""
     from companion.flightlog import read_flight_log
 
     log = read_flight_log(Path(path))
-    dob = log.messages("/dob") if hasattr(log, "messages") else log["/dob"]
-    events = log.messages("/event") if hasattr(log, "messages") else log["/event"]
-    drops = [e for e in events if e.get("kind") == "drop_command"]
-    if not drops:
-        raise ValueError(f"{path}: no drop_command event in /event")
-    cfg_msgs = log.messages("/config") if hasattr(log, "messages") else log.get("/config", [])
-    mass = drops[0].get("mass_kg")
-    return DropTrace(
-        t_s=np.array([m["t_s"] for m in dob], dtype=np.float64),
-        z_m=np.array([m["z_m"] for m in dob], dtype=np.float64),
-        u_a2=np.array([m["u_a2"] for m in dob], dtype=np.float64),
-        d_hat_a=np.array([m["d_hat_a"] for m in dob], dtype=np.float64),
-        t_drop_s=float(drops[0]["t_s"]),
-        mode=str(dob[0].get("mode", "thrust")) if dob else "thrust",
-        mass_kg=None if mass is None else float(mass),
-        meta={"config": cfg_msgs[0] if cfg_msgs else {}},
-    )
+    dob = [msg for _, msg in log.get("/dob", [])]
+    events = [msg for _, msg in log.get("/event", [])]
+    try:
+        return trace_from_messages(dob, events, meta={"config": log.config, "path": str(path)})
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from exc

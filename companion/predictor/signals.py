@@ -1,0 +1,246 @@
+"""Per-mass learning signals (Algorithm 1, "payload not yet dropped" branch).
+
+For a payload mass m:
+
+1. ``d_p = predictor(m)`` — the LSTM's disturbance prediction (torch-free numpy inference);
+2. the simulated system (eq. 19: P̂, C, M, Q from zero state, reference 0 — deviation
+   variables about the hover) driven by d_p gives the tracking error ``e_p``;
+3. the learning filter (``design_learning_filter(method, F)``, designed once per
+   :class:`SignalDesign`) maps e_p to ``d_l``;
+4. for the report, the actual system under Assumption 1 (P = P̂, d_a = d_p) with d_l added gives
+   the predicted ``e_a`` (= T{e_p}).
+
+:class:`LearningSignalProvider` serves signals from the :class:`~companion.predictor.cache.SignalCache`
+and computes (and stores) a missing mass on demand. The cache key is the SHA-256 of P̂, C, M, Q
+coefficients, the learning-filter method and its parameters, the predictor weights hash, the
+sample time and the signal length.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from companion.control.augment import (
+    AugmentedPlant,
+    build_F,
+    simulate_actual_system,
+    simulate_simulated_system,
+)
+from companion.control.learning import LearningDesign, design_learning_filter
+from companion.control.lti import DiscreteLTI, DiscreteTF
+from companion.errors import DesignError
+from companion.predictor.cache import CacheStatus, LearningSignal, SignalCache, design_hash
+from companion.predictor.inference import Predictor
+
+__all__ = [
+    "LearningSignalProvider",
+    "SignalDesign",
+    "compute_learning_signal",
+]
+
+_LOG = logging.getLogger(__name__)
+FloatArray = npt.NDArray[np.float64]
+
+
+def _coeffs(sys: DiscreteLTI | None) -> dict[str, Any] | None:
+    if sys is None:
+        return None
+    tf = sys.to_tf()
+    return {"num": np.asarray(tf.num, dtype=np.float64), "den": np.asarray(tf.den, dtype=np.float64)}
+
+
+@dataclass
+class SignalDesign:
+    """Everything besides the predictor that determines a learning signal.
+
+    p_hat, m, q: nominal plant, model inverse and Q filter (DOB-channel units → m etc.).
+    c: baseline controller e → u (``None``: position mode, C absorbed in P̂). dt_s: sample
+    time, s. method: ``paper``, ``weighted`` or ``lifted``. params: keyword arguments of
+    ``design_learning_filter`` (rho, weight_hz, smooth, ...). n_steps: signal length (770).
+    """
+
+    p_hat: DiscreteLTI
+    m: DiscreteLTI
+    q: DiscreteLTI
+    c: DiscreteLTI | None
+    dt_s: float = 0.01
+    mode: str = "thrust"
+    method: str = "lifted"
+    params: dict[str, Any] = field(default_factory=dict)
+    n_steps: int = 770
+    _F: AugmentedPlant | None = field(default=None, repr=False)
+    _learning: LearningDesign | None = field(default=None, repr=False)
+
+    @classmethod
+    def for_daemon(
+        cls,
+        design: Any,
+        *,
+        hover_thrust: float,
+        thrust_min: float = 0.12,
+        thrust_max: float = 0.9,
+        method: str = "lifted",
+        params: dict[str, Any] | None = None,
+        n_steps: int = 770,
+    ) -> SignalDesign:
+        """From a daemon :class:`~companion.daemon.dob_design.DobDesign`; C is the daemon's
+        PX4-style altitude controller in its exact LTI form (thrust mode) or none (position)."""
+        dt = float(design.dt_s)
+
+        def tf(c: Any) -> DiscreteTF:
+            return DiscreteTF.from_z_inverse(list(c.num), list(c.den), dt)
+
+        c: DiscreteLTI | None = None
+        if design.mode == "thrust":
+            from companion.control.baseline import AltitudeController, AltitudeGains
+
+            gains = AltitudeGains(
+                MPC_THR_HOVER=hover_thrust, MPC_THR_MIN=thrust_min, MPC_THR_MAX=thrust_max
+            )
+            c = AltitudeController(gains, dt_s=dt).lti()
+        return cls(
+            p_hat=tf(design.p_hat),
+            m=tf(design.m),
+            q=tf(design.q),
+            c=c,
+            dt_s=dt,
+            mode=str(design.mode),
+            method=method,
+            params=dict(params or {}),
+            n_steps=n_steps,
+        )
+
+    @property
+    def F(self) -> AugmentedPlant:
+        """The augmented plant of eqs. (25)–(26)."""
+        if self._F is None:
+            self._F = build_F(self.p_hat, self.m, self.q, self.c)
+        return self._F
+
+    @property
+    def learning(self) -> LearningDesign:
+        """The learning filter, designed on first use (LMI or lifted solve)."""
+        if self._learning is None:
+            t0 = time.perf_counter()
+            kwargs = dict(self.params)
+            if self.method == "lifted":
+                kwargs.setdefault("horizon", self.n_steps)
+                kwargs.setdefault("norms", False)
+            try:
+                self._learning = design_learning_filter(
+                    self.method,  # type: ignore[arg-type]
+                    self.F,
+                    dt_s=self.dt_s,
+                    **kwargs,
+                )
+            except DesignError:
+                raise
+            except Exception as exc:
+                raise DesignError(f"learning filter {self.method!r} failed: {exc}") from exc
+            _LOG.info(
+                "learning filter %s designed in %.2f s", self.method, time.perf_counter() - t0
+            )
+        return self._learning
+
+    def hash_parts(self) -> dict[str, Any]:
+        """What the cache key covers (all but the predictor)."""
+        return {
+            "P_hat": _coeffs(self.p_hat),
+            "C": _coeffs(self.c),
+            "M": _coeffs(self.m),
+            "Q": _coeffs(self.q),
+            "method": self.method,
+            "params": {k: v for k, v in sorted(self.params.items()) if k != "norms"},
+            "dt_s": self.dt_s,
+            "n_steps": self.n_steps,
+            "mode": self.mode,
+            "format": 1,
+        }
+
+
+def compute_learning_signal(
+    design: SignalDesign, predictor: Predictor, mass_kg: float, *, key: str = ""
+) -> LearningSignal:
+    """Steps 1–4 of the module docstring for one mass (refuses masses out of range)."""
+    d_p = predictor.predict(mass_kg)
+    n = design.n_steps
+    if d_p.size != n:
+        d_p = np.interp(np.arange(n), np.arange(d_p.size), d_p)
+    sim = simulate_simulated_system(design.p_hat, design.c, design.m, design.q, d_p)
+    e_p = np.asarray(sim["e_p"], dtype=np.float64)
+    d_l = np.asarray(design.learning.learning_signal(e_p), dtype=np.float64)
+    act = simulate_actual_system(design.p_hat, design.c, design.m, design.q, d_p, d_l)
+    return LearningSignal(
+        mass_kg=mass_kg,
+        d_l=d_l,
+        e_p=e_p,
+        e_a_pred=np.asarray(act["e_a"], dtype=np.float64),
+        d_p=d_p,
+        key=key,
+        dt_s=design.dt_s,
+    )
+
+
+class LearningSignalProvider:
+    """Cached learning signals for one design, predictor and method.
+
+    design: the control design (its ``method`` is replaced by ``method`` if given).
+    predictor: torch-free predictor. cache: where signals persist (``None``: memory only).
+    """
+
+    def __init__(
+        self,
+        design: SignalDesign,
+        predictor: Predictor,
+        cache: SignalCache | None = None,
+        method: str | None = None,
+    ) -> None:
+        if method is not None and method != design.method:
+            design = SignalDesign(
+                p_hat=design.p_hat, m=design.m, q=design.q, c=design.c, dt_s=design.dt_s,
+                mode=design.mode, method=method, params=design.params, n_steps=design.n_steps,
+            )
+        self.design = design
+        self.predictor = predictor
+        self.cache = cache
+        self.key = design_hash(
+            {**design.hash_parts(), "predictor_sha256": predictor.weights_hash}
+        )
+        self.last_status: CacheStatus | None = None
+        self._memory: dict[float, LearningSignal] = {}
+
+    def _grid(self, mass_kg: float) -> float:
+        return self.cache.quantise(mass_kg) if self.cache is not None else float(mass_kg)
+
+    def get(self, mass_kg: float) -> LearningSignal:
+        """The signal for ``mass_kg`` (quantised to the cache resolution): cache hit, or
+        computed now and stored. Out-of-range masses raise OutOfRangeError."""
+        self.predictor.check_mass(mass_kg)
+        m = self._grid(mass_kg)
+        if m in self._memory:
+            self.last_status = CacheStatus.HIT
+            return self._memory[m]
+        if self.cache is not None:
+            status, sig = self.cache.lookup(m, self.key)
+            self.last_status = status
+            if sig is not None:
+                self._memory[m] = sig
+                return sig
+        else:
+            self.last_status = CacheStatus.MISS
+        lo, hi = self.predictor.mass_range_kg
+        sig = compute_learning_signal(self.design, self.predictor, min(max(m, lo), hi), key=self.key)
+        sig = LearningSignal(
+            mass_kg=m, d_l=sig.d_l, e_p=sig.e_p, e_a_pred=sig.e_a_pred, d_p=sig.d_p,
+            key=self.key, dt_s=sig.dt_s,
+        )
+        if self.cache is not None:
+            self.cache.put(sig)
+        self._memory[m] = sig
+        return sig
