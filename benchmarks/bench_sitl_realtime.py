@@ -46,7 +46,7 @@ def _wait_alt(conn: Any, alt_m: float, timeout_s: float) -> float:
     while time.monotonic() < deadline:
         msg = conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.2)
         if msg is not None:
-            z = -msg.z
+            z = -float(msg.z)
             if abs(z - alt_m) < 0.05:
                 return z
     raise RuntimeError(f"no hover at {alt_m} m (last {z:.3f} m)")

@@ -136,7 +136,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                          hover_thrust_estimator=args.hover_thrust_estimator,
                          home_alt_amsl_m=HOME_ALT_M)
     faults = FaultInjector(seed=plant.seed if args.seed is None else args.seed)
-    events = EventLog(args.events)
+    if args.tick_ms <= 0.0 or args.tick_ms > 50.0:
+        _log.error("--tick-ms must be in (0, 50]")
+        return 2
+    try:
+        events = EventLog(args.events)
+    except OSError as exc:
+        _log.error("cannot open the events file: %s", exc)
+        return 2
     try:
         session = open_session(listen=[args.zenoh_listen])
     except Exception as exc:

@@ -118,10 +118,6 @@ _DEFAULT_STREAMS: tuple[tuple[int, float, float], ...] = (
 )
 
 
-def _finite(value: float, default: float = 0.0) -> float:
-    return value if math.isfinite(value) else default
-
-
 class MavlinkEndpoint:
     """Translate between UDP MAVLink links and the in-process vehicle (single-threaded).
 
@@ -365,7 +361,9 @@ class MavlinkEndpoint:
 
     # -- parameters -----------------------------------------------------------------------
 
-    def _param_value(self, link: MavlinkLink, name: str, value: float, ptype: int, index: int) -> None:
+    def _param_value(
+        self, link: MavlinkLink, name: str, value: float, ptype: int, index: int
+    ) -> None:
         encoded = value
         if ptype == mavlink.MAV_PARAM_TYPE_INT32 and self._byte_wise:
             encoded = struct.unpack("<f", struct.pack("<i", int(value)))[0]

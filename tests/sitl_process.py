@@ -246,7 +246,7 @@ def sitl_zenoh_session(handle: SitlHandle) -> Iterator[Any]:
     try:
         yield session
     finally:
-        session.close()
+        session.close()  # type: ignore[no-untyped-call]
 
 
 def query_json(session: Any, key: str, payload: Any = None, timeout_s: float = 5.0) -> Any:

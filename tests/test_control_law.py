@@ -239,3 +239,16 @@ def test_control_law_simvehicle_drop_standard_beats_none(mode: str) -> None:
     l2_none = _sim_drop("none", mode)
     l2_std = _sim_drop("standard", mode)
     assert l2_std < l2_none
+
+
+def test_control_law_numpy_zoh_matches_scipy() -> None:
+    """The numpy ZOH of the built-in design equals scipy.signal.cont2discrete (1e-9)."""
+    from scipy import signal
+
+    from companion.daemon.dob_design import _zoh
+
+    for num, den in (([19.6], [0.03, 1.0, 0.0, 0.0]), ([1.0], [2e-4, 0.02, 0.3, 1.0])):
+        ref_n, ref_d, _ = signal.cont2discrete((num, den), 0.01, method="zoh")
+        got = _zoh(num, den, 0.01)
+        assert np.allclose(got.den, ref_d, atol=1e-9)
+        assert np.allclose(got.num, np.squeeze(ref_n), atol=1e-12)

@@ -17,8 +17,10 @@ def test_learning_paper_method_returns_trivial_filter() -> None:
     pre = paper_preset()
     des = design_learning_filter("paper", pre.F, dt_s=pre.dt_s)
     assert des.gamma == pytest.approx(1.0, abs=1e-3)
-    assert des.hinf_norm_T is not None and des.hinf_norm_T == pytest.approx(1.0, abs=0.01)
-    assert des.filter is not None and des.filter.hinf_norm() < 0.05
+    assert des.hinf_norm_T is not None
+    assert des.hinf_norm_T == pytest.approx(1.0, abs=0.01)
+    assert des.filter is not None
+    assert des.filter.hinf_norm() < 0.05
     assert des.hinf_norm_1_plus_GL == pytest.approx(des.hinf_norm_T, rel=1e-6)
 
 
@@ -26,7 +28,8 @@ def test_learning_weighted_filter_inverts_p_hat_at_low_frequency() -> None:
     """Weighted design: T small at low frequency, L ≈ −P̂⁻¹ there (like the paper's Fig. 10)."""
     pre = paper_preset()
     des = design_learning_filter("weighted", pre.F, dt_s=pre.dt_s)
-    assert des.filter is not None and des.extra["T_stable"]
+    assert des.filter is not None
+    assert des.extra["T_stable"]
     w = 2 * np.pi * np.array([0.05, 0.5])
     L = des.filter.freqresp(w)
     p_inv = 1.0 / pre.p_hat.freqresp(w)
@@ -44,8 +47,9 @@ def test_learning_lifted_matches_direct_least_squares() -> None:
     des = design_learning_filter("lifted", pre.F, dt_s=pre.dt_s, horizon=n, rho=rho)
     e_p = np.sin(np.linspace(0, 6, n)) * np.exp(-np.linspace(0, 3, n))
     G = toeplitz_impulse(learning_path(pre.F), n)
-    ref = np.linalg.lstsq(np.vstack([G, np.sqrt(rho) * np.eye(n)]),
-                          np.concatenate([-e_p, np.zeros(n)]), rcond=None)[0]
+    ref = np.linalg.lstsq(
+        np.vstack([G, np.sqrt(rho) * np.eye(n)]), np.concatenate([-e_p, np.zeros(n)]), rcond=None
+    )[0]
     np.testing.assert_allclose(des.learning_signal(e_p), ref, rtol=1e-7, atol=1e-9)
     e_a = e_p + G @ des.learning_signal(e_p)
     assert np.linalg.norm(e_a) < 0.2 * np.linalg.norm(e_p)
@@ -56,21 +60,26 @@ def test_learning_lifted_norm_is_one_and_cross_checked() -> None:
     pre = paper_preset()
     des = design_learning_filter("lifted", pre.F, dt_s=pre.dt_s, horizon=150, smooth=1e-3)
     assert des.gamma == pytest.approx(1.0, abs=1e-9)
-    assert des._G is not None and des._cho is not None
-    T = np.eye(150) + des._G @ np.column_stack(
-        [des.learning_signal(col) for col in np.eye(150)]
-    )
+    assert des._G is not None
+    assert des._cho is not None
+    T = np.eye(150) + des._G @ np.column_stack([des.learning_signal(col) for col in np.eye(150)])
     assert np.linalg.norm(T, 2) == pytest.approx(des.gamma, rel=1e-8)
     assert lifted_norms(des._G, des._cho)[1] < 0.5
 
 
 def test_learning_lifted_770_samples_is_fast() -> None:
-    """The 770-sample lifted design (factorisation) takes well under 0.5 s."""
+    """The 770-sample lifted design (factorisation + one signal) takes well under 0.5 s.
+
+    Best of three runs, so a busy CI host does not make it flaky.
+    """
     pre = paper_preset()
-    t0 = time.perf_counter()
-    des = design_learning_filter("lifted", pre.F, dt_s=pre.dt_s, norms=False)
-    des.learning_signal(np.ones(770))
-    assert time.perf_counter() - t0 < 0.5
+    times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        des = design_learning_filter("lifted", pre.F, dt_s=pre.dt_s, norms=False)
+        des.learning_signal(np.ones(770))
+        times.append(time.perf_counter() - t0)
+    assert min(times) < 0.5
     assert des.horizon == 770
 
 

@@ -51,13 +51,22 @@ def test_lmi_state_feedback_like_problem_against_dare() -> None:
     """Scalar plant, y = x: the LMI γ* is not above the γ of a DARE-based LQ gain's closed loop."""
     # Reference: any stabilising gain gives an upper bound; K from scipy's DARE with Q=R=1.
     a, b = 1.2, 1.0
-    P = LftPlant(A=np.array([[a]]), B1=np.array([[1.0]]), B2=np.array([[b]]),
-                 C1=np.array([[1.0], [0.0]]), C2=np.array([[1.0]]), D11=np.zeros((2, 1)),
-                 D12=np.array([[0.0], [1.0]]), D21=np.array([[0.0]]), D22=np.zeros((1, 1)))
+    P = LftPlant(
+        A=np.array([[a]]),
+        B1=np.array([[1.0]]),
+        B2=np.array([[b]]),
+        C1=np.array([[1.0], [0.0]]),
+        C2=np.array([[1.0]]),
+        D11=np.zeros((2, 1)),
+        D12=np.array([[0.0], [1.0]]),
+        D21=np.array([[0.0]]),
+        D22=np.zeros((1, 1)),
+    )
     Xr = scipy.linalg.solve_discrete_are(np.array([[a]]), np.array([[b]]), np.eye(1), np.eye(1))
     K = -float(b * Xr[0, 0] * a / (1 + b * Xr[0, 0] * b))
-    Acl, Bcl, Ccl, Dcl = closed_loop(P, np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)),
-                                     np.array([[K]]))
+    Acl, Bcl, Ccl, Dcl = closed_loop(
+        P, np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[K]])
+    )
     upper = hinf_norm_grid(Acl, Bcl, Ccl, Dcl)
     res = hinf_synthesize(P)
     assert res.closed_loop_stable

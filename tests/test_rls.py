@@ -16,8 +16,12 @@ def _data(n: int, noise: float, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
     u = rng.standard_normal(n)
     y = np.zeros(n)
     for k in range(2, n):
-        y[k] = -A_TRUE[0] * y[k - 1] - A_TRUE[1] * y[k - 2] + B_TRUE[0] * u[k - 1] \
+        y[k] = (
+            -A_TRUE[0] * y[k - 1]
+            - A_TRUE[1] * y[k - 2]
+            + B_TRUE[0] * u[k - 1]
             + B_TRUE[1] * u[k - 2]
+        )
     return u, y + noise * rng.standard_normal(n)
 
 
@@ -29,8 +33,13 @@ def test_rls_recovers_paper_p_hat_from_noisy_data() -> None:
     e = 0.01 * rng.standard_normal(n)
     y = np.zeros(n)
     for k in range(2, n):
-        y[k] = -A_TRUE[0] * y[k - 1] - A_TRUE[1] * y[k - 2] + B_TRUE[0] * u[k - 1] \
-            + B_TRUE[1] * u[k - 2] + e[k]
+        y[k] = (
+            -A_TRUE[0] * y[k - 1]
+            - A_TRUE[1] * y[k - 2]
+            + B_TRUE[0] * u[k - 1]
+            + B_TRUE[1] * u[k - 2]
+            + e[k]
+        )
     split = 2000
     m = fit_arx(u[:split], y[:split], 2, 2, 1)
     np.testing.assert_allclose(m.a, A_TRUE, atol=0.01)

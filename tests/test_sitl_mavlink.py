@@ -191,3 +191,26 @@ def _vehicle_port(conn: Any) -> int:
     """The SITL's local port, as learnt by the udpin connection from its packets."""
     (addr,) = tuple(conn.clients)
     return int(addr[1])
+
+
+def test_sitl_mavlink_vision_pose_counted(sitl: SitlHandle, link: Any) -> None:
+    """VISION_POSITION_ESTIMATE and ODOMETRY reach the vehicle; the events file counts them."""
+    nan21 = [math.nan] * 21
+    for i in range(20):
+        link.mav.vision_position_estimate_send(i * 10_000, 0.0, 0.0, -0.01, 0.0, 0.0, 0.0)
+    for i in range(5):
+        link.mav.odometry_send(i * 10_000, mavlink.MAV_FRAME_LOCAL_NED,
+                               mavlink.MAV_FRAME_BODY_FRD, 0.0, 0.0, -0.01, [1.0, 0.0, 0.0, 0.0],
+                               math.nan, math.nan, math.nan, math.nan, math.nan, math.nan,
+                               nan21, nan21)
+    deadline = time.monotonic() + 3.0
+    counts: dict[str, Any] = {}
+    while time.monotonic() < deadline:
+        found = [e for e in sitl.read_events() if e["kind"] == "counts"]
+        counts = found[-1] if found else {}
+        if counts.get("vision_position_estimate") == 20 and counts.get("odometry") == 5:
+            break
+        time.sleep(0.2)
+    assert counts.get("vision_position_estimate") == 20
+    assert counts.get("odometry") == 5
+    assert any(e["kind"] == "vision_started" for e in sitl.read_events())

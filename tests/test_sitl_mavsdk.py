@@ -103,7 +103,7 @@ async def _attitude_then_position(drone: _Drone, sitl: SitlHandle, session: Any,
     await drone.offboard.start()
 
     async def in_offboard() -> bool:
-        return await drone.telemetry.flight_mode() == offboard_mode
+        return bool(await drone.telemetry.flight_mode() == offboard_mode)
 
     await drone.wait_for("offboard mode", in_offboard, 3.0)
     alt0 = await drone.alt_m()

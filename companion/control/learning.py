@@ -134,7 +134,9 @@ class LearningDesign:
         e = np.asarray(e_p, dtype=float).ravel()
         if self.filter is not None:
             return np.asarray(self.filter.simulate(e), dtype=float).ravel()
-        assert self._cho is not None and self._G is not None and self.horizon is not None
+        assert self._cho is not None
+        assert self._G is not None
+        assert self.horizon is not None
         if e.size > self.horizon:
             raise ValueError(f"e_p has {e.size} samples, design horizon is {self.horizon}")
         full = np.zeros(self.horizon)
@@ -230,11 +232,12 @@ def _lifted_design(
         raise DesignError("lifted design needs horizon ≥ 2, rho ≥ 0, smooth ≥ 0, rho+smooth > 0")
     t0 = time.perf_counter()
     Gm = toeplitz_impulse(learning_path(F), horizon)
-    H = Gm.T @ Gm + rho * np.eye(horizon)
+    H = np.asarray(sla.blas.dsyrk(1.0, Gm, trans=1, lower=1), dtype=float)  # GᵀG, lower half
+    H[np.diag_indices(horizon)] += rho
     if smooth > 0.0:
         Dm = np.eye(horizon) - np.eye(horizon, k=-1)  # Δd(k) = d(k) − d(k−1), d(−1) = 0
         H += smooth * (Dm.T @ Dm)
-    cho = sla.cho_factor(H, lower=True)
+    cho = sla.cho_factor(H, lower=True, overwrite_a=True, check_finite=False)
     dt = time.perf_counter() - t0
     des = LearningDesign(
         method="lifted", dt_s=dt_s, gamma=math.nan, hinf_norm_T=None, hinf_norm_1_plus_GL=None,

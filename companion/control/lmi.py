@@ -42,9 +42,9 @@ import logging
 import time
 import warnings
 from dataclasses import dataclass, field, replace
-from typing import Protocol
+from typing import Any, Protocol
 
-import cvxpy as cp
+import cvxpy as _cvxpy
 import numpy as np
 import scipy.linalg as sla
 from numpy.typing import NDArray
@@ -61,6 +61,9 @@ __all__ = [
 ]
 
 _log = logging.getLogger(__name__)
+
+# cvxpy ships partial annotations (no ``bmat``, untyped ``solve``); treat it as dynamic.
+cp: Any = _cvxpy
 
 Array = NDArray[np.float64]
 
@@ -332,7 +335,7 @@ def hinf_synthesize(
     if np.any(np.abs(P.D22) > 0):
         raise DesignError("hinf_synthesize needs D22 = 0 (loop-shift the plant first)")
     n = P.A.shape[0]
-    prob, R, S, g = _rs_problem(P, eps, None)
+    prob, _R, _S, g = _rs_problem(P, eps, None)
     solver = _solve(prob, solvers)
     assert isinstance(g, cp.Variable)
     gamma_lmi = float(g.value)

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from .analysis import check_design, cutoff_hz
 from .augment import build_T
@@ -57,7 +57,10 @@ def _below_one_up_to_hz(mag: NDArray[np.float64], w: NDArray[np.float64]) -> flo
 
 
 def _rational_equal(
-    n1: Sequence[float], d1: Sequence[float], n2: Sequence[float], d2: Sequence[float],
+    n1: ArrayLike,
+    d1: ArrayLike,
+    n2: ArrayLike,
+    d2: ArrayLike,
     tol: float = 1e-3,
 ) -> bool:
     """n1/d1 == n2/d2 (z⁻¹ polynomials) by cross-multiplication, relative tolerance ``tol``."""
@@ -67,6 +70,11 @@ def _rational_equal(
     a, b = np.pad(a, (0, size - a.size)), np.pad(b, (0, size - b.size))
     scale = max(float(np.max(np.abs(a))), float(np.max(np.abs(b))), 1e-300)
     return bool(np.max(np.abs(a - b)) <= tol * scale)
+
+
+def _lead(c: ArrayLike) -> int:
+    """Index of the first non-zero coefficient (the z⁻ᵏ delay of a z⁻¹ polynomial)."""
+    return int(np.flatnonzero(np.abs(np.asarray(c, dtype=float)) > 0)[0])
 
 
 def _block(sys: DiscreteLTI) -> dict[str, Any]:
@@ -103,11 +111,10 @@ def build_report(
     mn, md = pre.m_printed_num_z_inv, pre.m_printed_den_z_inv
     is_pinv = _rational_equal(mn, md, pd, pn)
     is_qpinv = _rational_equal(mn, md, np.convolve(qn, pd), np.convolve(qd, pn))
-    lead = lambda c: int(np.flatnonzero(np.abs(np.asarray(c)) > 0)[0])  # noqa: E731
-    causal = lead(md) <= lead(mn)
+    causal = _lead(md) <= _lead(mn)
     equals = "p_hat_inverse" if is_pinv else "q_p_hat_inverse" if is_qpinv else "neither"
     out["m_printed"] = {"causal": bool(causal), "equals": equals,
-                        "preview_samples": max(0, lead(md) - lead(mn))}  # fmt: skip
+                        "preview_samples": max(0, _lead(md) - _lead(mn))}  # fmt: skip
     out["m_designed"] = {**_block(pre.m), "actions": list(pre.inverse.actions),
                          "num_z": pre.m.num.tolist(), "den_z": pre.m.den.tolist()}  # fmt: skip
     if equals != "q_p_hat_inverse":
@@ -170,11 +177,13 @@ def build_report(
     pl_norm = hinf_norm_grid(T_pl.A, T_pl.B, T_pl.C, T_pl.D)
     lf: dict[str, Any] = {
         "printed_L_on_F": {
-            "hinf_norm_T": pl_norm, "T_stable": bool(T_pl.is_stable()),
+            "hinf_norm_T": pl_norm,
+            "T_stable": bool(T_pl.is_stable()),
             "below_one_up_to_hz": _below_one_up_to_hz(pl_mag, w),
-            "L_dc_gain": pre.l_printed.dcgain(), "L_poles": _pts(pre.l_printed.poles()),
+            "L_dc_gain": pre.l_printed.dcgain(),
+            "L_poles": _pts(pre.l_printed.poles()),
             "L_zeros": _pts(pre.l_printed.zeros()),
-        }  # fmt: skip
+        }
     }
     for meth in methods:
         lf[meth] = design_learning_filter(meth, pre.F, dt_s=dt).report()
@@ -215,14 +224,23 @@ def format_report(rep: dict[str, Any]) -> str:
         lines.append(f"  {name}: " + ", ".join(f"{k}={_fmt(v)}" for k, v in r.items()))
     lines.append("[learning_filter]")
     for name, r in rep["learning_filter"].items():
-        keys = ("gamma", "hinf_norm_T", "hinf_norm_1_plus_GL", "hinf_norm_weighted", "T_stable",
-                "below_one_up_to_hz", "lifted_T_norm_after_first_sample", "design_time_s")
+        keys = (
+            "gamma",
+            "hinf_norm_T",
+            "hinf_norm_1_plus_GL",
+            "hinf_norm_weighted",
+            "T_stable",
+            "below_one_up_to_hz",
+            "lifted_T_norm_after_first_sample",
+            "design_time_s",
+        )
         lines.append(f"  {name}: " + ", ".join(f"{k}={_fmt(r[k])}" for k in keys if k in r))
     sec = rep["section_2_3"]
     lines.append("[section 2.3]")
     lines.append(f"  minimum_phase={sec['minimum_phase']} original_stable="
                  f"{sec['original_stable']} nominal_stable={sec['nominal_stable']} "
-                 f"‖H‖∞={_fmt(sec['h_inf_norm'])} small_gain_ok={sec['small_gain_ok']}")  # fmt: skip
+                 f"‖H‖∞={_fmt(sec['h_inf_norm'])} small_gain_ok={sec['small_gain_ok']}"
+                 )  # fmt: skip
     lines.append("[inconsistencies in the paper's printed numbers]")
     lines += [f"  - {s}" for s in rep["inconsistencies"]] or ["  (none)"]
     return "\n".join(lines)

@@ -180,7 +180,7 @@ def select_order(
     uu, yy = np.asarray(u, dtype=float).ravel(), np.asarray(y, dtype=float).ravel()
     if not 0.0 < holdout_fraction < 1.0:
         raise ValueError("holdout_fraction must be in (0, 1)")
-    split = int(round(uu.size * (1.0 - holdout_fraction)))
+    split = round(uu.size * (1.0 - holdout_fraction))
     scores: dict[tuple[int, int, int], float] = {}
     models: dict[tuple[int, int, int], ArxModel] = {}
     for na, nb, nk in orders:

@@ -35,7 +35,6 @@ from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 
 from companion.control.dob import stable_inverse
 from companion.control.lti import DiscreteTF
@@ -128,15 +127,44 @@ def inverse_with_q(p_hat: TfCoeffs, q: TfCoeffs, dt_s: float = 0.01) -> tuple[Tf
     return TfCoeffs.of(inv.m.num, inv.m.den), list(inv.actions)
 
 
+def _expm(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Matrix exponential by scaling and squaring with an 18-term Taylor series (numpy only,
+    so the daemon does not load scipy; accurate to ~1e-15 for the small matrices here)."""
+    norm = float(np.max(np.sum(np.abs(a), axis=1))) if a.size else 0.0
+    k = max(0, int(np.ceil(np.log2(norm / 0.25))) if norm > 0.25 else 0)
+    x = a / (2.0**k)
+    term = np.eye(a.shape[0])
+    out = term.copy()
+    for i in range(1, 19):
+        term = term @ x / i
+        out = out + term
+    for _ in range(k):
+        out = out @ out
+    return out
+
+
 def _zoh(num_s: list[float], den_s: list[float], dt_s: float) -> TfCoeffs:
-    numd, dend, _ = signal.cont2discrete((num_s, den_s), dt_s, method="zoh")
-    n = np.atleast_1d(np.squeeze(numd))
-    d = np.atleast_1d(np.squeeze(dend))
-    # cont2discrete returns powers of z (highest first); with equal lengths that is the same
-    # coefficient list in powers of z^-1.
-    n = np.concatenate([np.zeros(len(d) - len(n)), n])
-    n[np.abs(n) < 1e-14 * max(float(np.max(np.abs(n))), 1e-300)] = 0.0
-    return TfCoeffs.of(n / d[0], d / d[0])
+    """Zero-order-hold discretisation of a strictly proper SISO ``num_s(s)/den_s(s)``
+    (coefficients in descending powers of s), via the controllable canonical form."""
+    den = np.asarray(den_s, dtype=float)
+    num = np.asarray(num_s, dtype=float)
+    den, num = den / den[0], num / den[0]
+    n = den.size - 1
+    b = np.concatenate([np.zeros(n - num.size), num])  # length n: s^(n-1) .. s^0
+    a_c = np.zeros((n, n))
+    a_c[0, :] = -den[1:]
+    a_c[1:, :-1] = np.eye(n - 1)
+    b_c = np.zeros((n, 1))
+    b_c[0, 0] = 1.0
+    c_c = b.reshape(1, n)
+    aug = np.zeros((n + 1, n + 1))
+    aug[:n, :n], aug[:n, n:] = a_c * dt_s, b_c * dt_s
+    e = _expm(aug)
+    a_d, b_d = e[:n, :n], e[:n, n:]
+    den_z = np.real(np.poly(a_d))
+    num_z = np.real(np.poly(a_d - b_d @ c_c)) - den_z  # C adj(zI - A) B, SISO identity
+    num_z[np.abs(num_z) < 1e-14 * max(float(np.max(np.abs(num_z))), 1e-300)] = 0.0
+    return TfCoeffs.of(num_z, den_z)
 
 
 def builtin_thrust_design(

@@ -1,0 +1,349 @@
+"""Step 1: identify P̂ from an excitation flight in the in-process SITL (paper section 4.1).
+
+Excitation flight (:func:`fly_excitation`)
+    The vehicle takes off, the daemon's :class:`~companion.daemon.control_law.ControlLaw`
+    takes over (baseline C, **DOB off**) and hovers; then an excitation ``r(k)`` is added on the
+    DOB's injection channel ``u`` (thrust mode: normalised collective-thrust deviation; position
+    mode: the altitude setpoint, m) — exactly where the DOB's ``−d̂_a`` enters, so P̂ is the
+    map the DOB sees (ARCHITECTURE.md, "Signals of the DOB"). ``r`` is a PRBS (random ±amplitude
+    held for 1..``prbs_max_hold`` samples, seeded) or a logarithmic chirp. Logged per mocap
+    sample: ``u = u_a2 + r`` (what was applied) and the measured altitude ``z`` — only what the
+    daemon can see.
+
+Identification (:func:`identify`)
+    ARX models ``A(z⁻¹) z = z^{-nk} B(z⁻¹) u`` are fitted by recursive least squares
+    (:func:`companion.control.rls.fit_arx`) on the first ``1 − holdout_fraction`` of the record.
+    Plain ARX (equation error) is biased by mocap noise once ``A`` holds a double integrator
+    (the noise is differentiated twice), so the fit is the iterated pre-filtered ARX of
+    Steiglitz and McBride: both signals are filtered by ``F(z)/Â(z)`` (F a 2nd-order
+    Butterworth low pass at ``prefilter_hz``; Â the previous iterate with any unstable root
+    mirrored into the unit circle) and the ARX refitted, ``sm_iterations`` times. The
+    equation error then approximates the output error.
+
+    Order selection: every ``(na, nb, nk)`` candidate is scored by the VAF (%) on the held-out
+    tail of a *closed-loop* simulation driven by the recorded excitation: ``z = P̂{u}``,
+    ``u = C{z_ref − z} + r`` with the known baseline C in thrust mode (the open-loop map has
+    integrators, so a free-run open-loop simulation would drift) and ``u = u_a1 + r`` with
+    C = 0 in position mode (the autopilot's loop is inside P). The best VAF wins; models within
+    ``vaf_tolerance`` points of it are considered equal and the one with fewest parameters is
+    taken.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+from scipy import signal
+
+from companion.control.baseline import AltitudeController, AltitudeGains
+from companion.control.lti import DiscreteTF
+from companion.control.rls import ArxModel, fit_arx, vaf
+from companion.daemon.config import CompanionConfig
+from companion.daemon.control_law import ControlLaw, Setpoint
+from companion.daemon.dob_design import TfCoeffs, design_for_mode
+from sitl import mav
+from sitl.config import PlantConfig
+from sitl.vehicle import SimVehicle, quat_from_euler
+
+__all__ = [
+    "DEFAULT_ORDERS",
+    "ExcitationConfig",
+    "ExcitationRecord",
+    "Identification",
+    "baseline_lti",
+    "closed_loop_response",
+    "excitation_signal",
+    "fly_excitation",
+    "identify",
+]
+
+_LOG = logging.getLogger(__name__)
+FloatArray = npt.NDArray[np.float64]
+Mode = Literal["thrust", "position"]
+_PX4_OFFBOARD = 6
+
+#: Candidate ARX orders (na, nb, nk).
+DEFAULT_ORDERS: tuple[tuple[int, int, int], ...] = (
+    (1, 1, 1), (1, 2, 1), (2, 1, 1), (2, 2, 1), (2, 2, 2), (2, 3, 1), (2, 3, 2),
+    (3, 2, 1), (3, 3, 1), (3, 3, 2),
+)  # fmt: skip
+
+
+@dataclass(frozen=True, slots=True)
+class ExcitationConfig:
+    """Excitation flight. signal: ``prbs`` or ``chirp``. amplitude: DOB-channel units (thrust
+    deviation, normalised; or m in position mode); ``None`` = 0.03 thrust / 0.05 m.
+    duration_s: excitation length, s. prbs_max_hold: samples. chirp_f0_hz, chirp_f1_hz: Hz.
+    takeoff_s: s before the control law takes over. lead_s: hover before the excitation, s."""
+
+    signal: Literal["prbs", "chirp"] = "prbs"
+    amplitude: float | None = None
+    duration_s: float = 60.0
+    prbs_max_hold: int = 30
+    chirp_f0_hz: float = 0.05
+    chirp_f1_hz: float = 8.0
+    takeoff_s: float = 6.0
+    lead_s: float = 3.0
+    hover_alt_m: float = 1.0
+    seed: int = 0
+
+
+@dataclass(slots=True)
+class ExcitationRecord:
+    """Per-sample record of the excitation: applied u, measured z (m), excitation r, u_a1."""
+
+    mode: Mode
+    dt_s: float
+    hover_thrust: float
+    u: FloatArray
+    z_m: FloatArray
+    r: FloatArray
+    u_a1: FloatArray
+    wall_time_s: float = 0.0
+
+    def to_npz(self) -> dict[str, Any]:
+        """Arrays for ``numpy.savez``."""
+        return {"mode": np.array(self.mode), "dt_s": np.array(self.dt_s),
+                "hover_thrust": np.array(self.hover_thrust), "u": self.u, "z_m": self.z_m,
+                "r": self.r, "u_a1": self.u_a1}  # fmt: skip
+
+    @classmethod
+    def from_npz(cls, data: Any) -> ExcitationRecord:
+        """Inverse of :meth:`to_npz` (``data`` as returned by ``numpy.load``)."""
+        mode = str(data["mode"])
+        if mode not in ("thrust", "position"):
+            raise ValueError(f"bad mode {mode!r} in excitation record")
+        return cls(
+            mode="thrust" if mode == "thrust" else "position", dt_s=float(data["dt_s"]),
+            hover_thrust=float(data["hover_thrust"]), u=np.asarray(data["u"], dtype=float),
+            z_m=np.asarray(data["z_m"], dtype=float), r=np.asarray(data["r"], dtype=float),
+            u_a1=np.asarray(data["u_a1"], dtype=float),
+        )  # fmt: skip
+
+
+@dataclass(slots=True)
+class Identification:
+    """Identified P̂ (powers of z⁻¹), the chosen order, per-candidate held-out VAF (%)."""
+
+    p_hat: TfCoeffs
+    order: tuple[int, int, int]
+    holdout_vaf: dict[str, float]
+    vaf_percent: float
+    mode: Mode
+    dt_s: float
+    notes: list[str] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-ready summary (the report's ``design.identification``)."""
+        return {
+            "P_hat": self.p_hat.to_json(), "order": {"na": self.order[0], "nb": self.order[1],
+            "nk": self.order[2]}, "holdout_vaf_percent": self.vaf_percent,
+            "candidates_vaf_percent": dict(self.holdout_vaf), "mode": self.mode,
+            "sample_time_s": self.dt_s, "notes": list(self.notes),
+        }  # fmt: skip
+
+
+def excitation_signal(cfg: ExcitationConfig, mode: Mode, dt_s: float) -> FloatArray:
+    """The excitation r(k), DOB-channel units, ``round(duration_s/dt_s)`` samples."""
+    n = round(cfg.duration_s / dt_s)
+    amp = cfg.amplitude if cfg.amplitude is not None else (0.03 if mode == "thrust" else 0.05)
+    if cfg.signal == "chirp":
+        t = np.arange(n) * dt_s
+        return np.asarray(amp * signal.chirp(t, cfg.chirp_f0_hz, t[-1], cfg.chirp_f1_hz,
+                                             method="logarithmic"), dtype=float)  # fmt: skip
+    rng = np.random.default_rng(cfg.seed)
+    out = np.empty(n)
+    k = 0
+    while k < n:
+        hold = int(rng.integers(1, cfg.prbs_max_hold + 1))
+        out[k : k + hold] = amp * (1.0 if rng.random() < 0.5 else -1.0)
+        k += hold
+    return out
+
+
+def _send(v: SimVehicle, sp: Setpoint) -> None:
+    if sp.mode == "thrust":
+        q = quat_from_euler(math.radians(sp.roll_deg), math.radians(sp.pitch_deg),
+                            math.radians(sp.yaw_deg))  # fmt: skip
+        v.set_attitude_target(q_wxyz=q, thrust_norm=sp.thrust_norm)
+    else:
+        v.set_position_target_local_ned(x_m=sp.x_ned_m, y_m=sp.y_ned_m, z_m=sp.z_ned_m,
+                                        yaw_rad=math.radians(sp.yaw_deg),
+                                        type_mask=0b0000_1111_1111_1000)  # fmt: skip
+
+
+def fly_excitation(
+    plant: PlantConfig,
+    *,
+    mode: Mode = "thrust",
+    companion: CompanionConfig | None = None,
+    config: ExcitationConfig | None = None,
+) -> ExcitationRecord:
+    """Fly the excitation (module docstring) in-process, faster than real time, on the PX4
+    flavour of the SITL (as :func:`companion.simflight.fly_drop`)."""
+    cfg = config or ExcitationConfig()
+    wall0 = time.monotonic()
+    comp = companion or CompanionConfig()
+    comp = comp.model_copy(update={"control": comp.control.model_copy(
+        update={"mode": mode, "dob": "none"})})  # fmt: skip
+    v = SimVehicle(plant, autopilot="px4")
+    hover = float(v.params.get("MPC_THR_HOVER"))
+    dt = comp.control.sample_time_s
+    law = ControlLaw(comp, design_for_mode(mode, hover_thrust=hover, dt_s=dt), hover_thrust=hover)
+    r = excitation_signal(cfg, mode, dt)
+    if v.handle_command_long(mav.MAV_CMD_COMPONENT_ARM_DISARM, [1, 0, 0, 0, 0, 0, 0]) != 0:
+        raise RuntimeError("SITL refused to arm")
+    nan = math.nan
+    if v.handle_command_long(mav.MAV_CMD_NAV_TAKEOFF,
+                             [nan, 0, 0, nan, nan, nan, cfg.hover_alt_m]) != 0:  # fmt: skip
+        raise RuntimeError("SITL refused the take-off")
+    rows: list[tuple[float, float, float, float]] = []
+    controlling, offboard_at, excite_at = False, math.inf, math.inf
+    k = 0
+    while k < r.size:
+        v.step(dt)
+        t = v.time_s
+        if t > cfg.takeoff_s + cfg.lead_s + cfg.duration_s + 30.0:
+            raise RuntimeError("excitation flight did not complete")
+        poses = v.mocap_poses()
+        if not controlling and t >= cfg.takeoff_s and poses:
+            p = poses[-1]
+            law.set_dob("none")
+            law.set_reference(z_ref_m=cfg.hover_alt_m, x_m=p.x_m, y_m=p.y_m, yaw_deg=0.0)
+            law.engage(z_m=p.z_m, xy_m=(p.x_m, p.y_m), thrust_norm=hover)
+            controlling, offboard_at = True, t + 0.3
+        for p in poses:
+            if controlling:
+                out = law.step(p.z_m, (p.x_m, p.y_m), t)
+                sp = out.setpoint
+                ex = float(r[k]) if t >= excite_at and k < r.size else 0.0
+                if mode == "thrust":
+                    sp = replace(sp, thrust_norm=sp.thrust_norm + ex)
+                else:
+                    sp = replace(sp, z_ned_m=sp.z_ned_m - ex)
+                _send(v, sp)
+                if t >= excite_at and k < r.size:
+                    rows.append((out.dob.u_a2 + ex, p.z_m, ex, out.dob.u_a1))
+                    k += 1
+            v.receive_vision_pose(x_ned_m=p.x_m, y_ned_m=-p.y_m, z_ned_m=-p.z_m)
+        if t >= offboard_at:
+            offboard_at = math.inf
+            if v.handle_command_long(mav.MAV_CMD_DO_SET_MODE,
+                                     [1, _PX4_OFFBOARD, 0, 0, 0, 0, 0]) != 0:  # fmt: skip
+                raise RuntimeError("SITL refused offboard")
+            excite_at = t + cfg.lead_s
+    a = np.asarray(rows, dtype=float)
+    rec = ExcitationRecord(mode=mode, dt_s=dt, hover_thrust=hover, u=a[:, 0], z_m=a[:, 1],
+                           r=a[:, 2], u_a1=a[:, 3], wall_time_s=time.monotonic() - wall0)
+    _LOG.info("excitation flight (%s, %s, %.0f s) in %.2f s wall", mode, cfg.signal,
+              cfg.duration_s, rec.wall_time_s)  # fmt: skip
+    return rec
+
+
+def baseline_lti(mode: Mode, hover_thrust: float, dt_s: float,
+                 companion: CompanionConfig | None = None) -> DiscreteTF | None:  # fmt: skip
+    """C of the design: the daemon's altitude controller (thrust) or ``None`` (position)."""
+    if mode == "position":
+        return None
+    lim = (companion or CompanionConfig()).limits
+    gains = AltitudeGains(MPC_THR_HOVER=hover_thrust, MPC_THR_MIN=lim.thrust_min,
+                          MPC_THR_MAX=lim.thrust_max)  # fmt: skip
+    return AltitudeController(gains, dt_s=dt_s).lti()
+
+
+def closed_loop_response(p_hat: DiscreteTF, c: DiscreteTF | None, r: FloatArray) -> FloatArray:
+    """z of ``z = P̂{u}``, ``u = C{−z} + r`` from rest (``c=None``: ``u = r``)."""
+    if c is None:
+        return np.asarray(p_hat.simulate(r), dtype=float).ravel()
+    p_ss, c_ss = p_hat.to_ss(), c.to_ss()
+    Ap, Bp, Cp = p_ss.A, p_ss.B[:, 0], p_ss.C[0]
+    Ac, Bc, Cc, Dc = c_ss.A, c_ss.B[:, 0], c_ss.C[0], float(c_ss.D[0, 0])
+    xp, xc = np.zeros(Ap.shape[0]), np.zeros(Ac.shape[0])
+    z = np.empty(r.size)
+    for k in range(r.size):
+        zk = float(Cp @ xp)
+        e = -zk
+        uk = float(Cc @ xc) + Dc * e + float(r[k])
+        xp = Ap @ xp + Bp * uk
+        xc = Ac @ xc + Bc * e
+        z[k] = zk if math.isfinite(zk) else math.inf
+    return z
+
+
+def _mirror_stable(a: FloatArray) -> FloatArray:
+    roots = np.roots(a)
+    fixed = [rt if abs(rt) <= 1.0 else 1.0 / np.conj(rt) for rt in roots]
+    out = np.real(np.poly(fixed)) if fixed else np.ones(1)
+    return np.asarray(out, dtype=float)
+
+
+def _fit_sm(u: FloatArray, z: FloatArray, order: tuple[int, int, int], prefilter_hz: float,
+            iterations: int, dt_s: float) -> ArxModel:  # fmt: skip
+    bf, af = signal.butter(2, prefilter_hz * 2.0 * dt_s)
+    na, nb, nk = order
+    m = fit_arx(signal.lfilter(bf, af, u), signal.lfilter(bf, af, z), na, nb, nk)
+    for _ in range(iterations):
+        den = np.convolve(af, _mirror_stable(np.r_[1.0, m.a]))
+        m = fit_arx(signal.lfilter(bf, den, u), signal.lfilter(bf, den, z), na, nb, nk)
+    return m
+
+
+def identify(
+    rec: ExcitationRecord,
+    *,
+    orders: tuple[tuple[int, int, int], ...] = DEFAULT_ORDERS,
+    holdout_fraction: float = 0.3,
+    prefilter_hz: float = 5.0,
+    sm_iterations: int = 8,
+    vaf_tolerance: float = 0.1,
+    companion: CompanionConfig | None = None,
+) -> Identification:
+    """Fit and select P̂ from an excitation record (module docstring)."""
+    u = rec.u - rec.u.mean()
+    z = rec.z_m - rec.z_m.mean()
+    split = round(u.size * (1.0 - holdout_fraction))
+    c = baseline_lti(rec.mode, rec.hover_thrust, rec.dt_s, companion)
+    drive = rec.r if rec.mode == "thrust" else u
+    scores: dict[tuple[int, int, int], float] = {}
+    tfs: dict[tuple[int, int, int], DiscreteTF] = {}
+    for order in orders:
+        try:
+            model = _fit_sm(u[:split], z[:split], order, prefilter_hz, sm_iterations, rec.dt_s)
+            tf = model.to_tf(rec.dt_s)
+            with np.errstate(all="ignore"):
+                sim = closed_loop_response(tf, c, drive)
+                score = vaf(z[split:], sim[split:])
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            _LOG.debug("order %s failed: %s", order, exc)
+            continue
+        scores[order] = score if math.isfinite(score) else -math.inf
+        tfs[order] = tf
+    if not scores:
+        raise RuntimeError("no ARX candidate could be fitted")
+    top = max(scores.values())
+    best = min((o for o, s in scores.items() if s >= top - vaf_tolerance),
+               key=lambda o: (o[0] + o[1], o))  # fmt: skip
+    tf = tfs[best]
+    num, den = np.asarray(tf.num, dtype=float), np.asarray(tf.den, dtype=float)
+    width = max(num.size, den.size)
+    num = np.r_[np.zeros(width - num.size), num]
+    den = np.r_[np.zeros(width - den.size), den]
+    p_hat = TfCoeffs.of(num / den[0], den / den[0])
+    notes = [
+        f"excitation: {rec.u.size} samples at {rec.dt_s:g} s, DOB off, mode {rec.mode}",
+        f"Steiglitz–McBride pre-filtered ARX by RLS ({sm_iterations} iterations, "
+        f"{prefilter_hz:g} Hz Butterworth pre-filter)",
+        f"held-out closed-loop VAF on the last {100 * holdout_fraction:.0f} % of the record",
+        f"P̂ poles {np.round(tf.poles(), 4).tolist()}, zeros {np.round(tf.zeros(), 4).tolist()}",
+    ]
+    _LOG.info("identified P̂ order (na, nb, nk) = %s, held-out VAF %.2f %%", best, scores[best])
+    return Identification(
+        p_hat=p_hat, order=best, holdout_vaf={f"{o[0]},{o[1]},{o[2]}": s for o, s in
+        scores.items()}, vaf_percent=scores[best], mode=rec.mode, dt_s=rec.dt_s, notes=notes,
+    )  # fmt: skip
