@@ -8,7 +8,6 @@ predictor's learning-signal provider is installed).
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import os
@@ -122,6 +121,16 @@ def px4_flight(tmp_path_factory: pytest.TempPathFactory, plant_file: Path) -> It
     yield from _flight(tmp_path_factory.mktemp("px4"), plant_file)
 
 
+def _predictor_available() -> bool:
+    try:
+        from companion.predictor.inference import Predictor
+
+        Predictor.load()
+    except Exception:
+        return False
+    return True
+
+
 def _assert_refused(reply: dict[str, Any], code: str) -> None:
     assert reply["accepted"] is False, reply
     assert reply["code"] == code, reply
@@ -155,6 +164,9 @@ def test_daemon_sitl_px4_thrust_standard_drop(px4_flight: Flight) -> None:
     _assert_refused(
         px4_flight.raw_query("drop", {"v": 1, "cmd": "drop", "mass_kg": "0.095"}), "invalid_mass"
     )
+    if not _predictor_available():  # hybrid without a learning signal: refused, never faked
+        rc, r = px4_flight.mission("drop", "0.095", "--dob", "hybrid")
+        _assert_refused(r, "unsupported")
     assert not [e for e in px4_flight.sitl.read_events() if e.get("kind") == "payload_released"]
     rc, rep = px4_flight.mission("drop", "0.095", "--dob", "standard", timeout_s=60)
     assert rc == 0, (rep["code"], rep["error"])
@@ -200,8 +212,8 @@ def test_daemon_sitl_flavours_and_settings(
     tmp_path: Path, plant_file: Path, autopilot: str, mode: str, dob: str
 ) -> None:
     """Takeoff, drop(0.095) with the given DOB setting and land, per flavour and mode."""
-    if dob == "hybrid" and importlib.util.find_spec("companion.predictor.provider") is None:
-        pytest.skip("the learning-signal provider (companion.predictor.provider) is not installed")
+    if dob == "hybrid" and not _predictor_available():
+        pytest.skip("no trained predictor weights: the hybrid learning signal is unavailable")
     for f in _flight(tmp_path, plant_file, autopilot=autopilot, mode=mode):
         rc, r = f.mission("takeoff", "1.0", timeout_s=90)
         assert rc == 0, r

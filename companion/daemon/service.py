@@ -129,6 +129,9 @@ class CompanionService:
             q_cutoff_hz=cfg.control.thrust_q_cutoff_hz,
         )
         self.law = ControlLaw(cfg, design, hover_thrust=self.vehicle.hover_thrust)
+        bind = getattr(self.learning, "bind", None)
+        if bind is not None:
+            bind(design, self.vehicle.hover_thrust)
         self.log_event(
             time.monotonic(),
             "start",

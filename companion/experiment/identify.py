@@ -302,9 +302,18 @@ def identify(
     prefilter_hz: float = 5.0,
     sm_iterations: int = 8,
     vaf_tolerance: float = 0.1,
+    cancel_tol: float = 0.01,
+    max_pole_radius: float = 1.005,
     companion: CompanionConfig | None = None,
 ) -> Identification:
-    """Fit and select P̂ from an excitation record (module docstring)."""
+    """Fit and select P̂ from an excitation record (module docstring).
+
+    Each fitted candidate is reduced by cancelling pole/zero pairs closer than ``cancel_tol``
+    (the pre-filtered fit tends to add a cancelling pair near z = 1 for the slow drift of the
+    hover) and rejected if a pole lies outside ``|z| ≤ max_pole_radius`` (a marginal
+    integrator is physical, a clearly unstable pole is not). Model size for the tie-break is
+    the reduced order.
+    """
     u = rec.u - rec.u.mean()
     z = rec.z_m - rec.z_m.mean()
     split = round(u.size * (1.0 - holdout_fraction))
@@ -315,7 +324,10 @@ def identify(
     for order in orders:
         try:
             model = _fit_sm(u[:split], z[:split], order, prefilter_hz, sm_iterations, rec.dt_s)
-            tf = model.to_tf(rec.dt_s)
+            tf = model.to_tf(rec.dt_s).minreal(cancel_tol)
+            if np.any(np.abs(tf.poles()) > max_pole_radius):
+                _LOG.debug("order %s rejected: poles %s", order, tf.poles())
+                continue
             with np.errstate(all="ignore"):
                 sim = closed_loop_response(tf, c, drive)
                 score = vaf(z[split:], sim[split:])
@@ -327,8 +339,11 @@ def identify(
     if not scores:
         raise RuntimeError("no ARX candidate could be fitted")
     top = max(scores.values())
+    def size(o: tuple[int, int, int]) -> int:
+        return int(tfs[o].den.size - 1 + np.flatnonzero(tfs[o].num).size)
+
     best = min((o for o, s in scores.items() if s >= top - vaf_tolerance),
-               key=lambda o: (o[0] + o[1], o))  # fmt: skip
+               key=lambda o: (size(o), o))  # fmt: skip
     tf = tfs[best]
     num, den = np.asarray(tf.num, dtype=float), np.asarray(tf.den, dtype=float)
     width = max(num.size, den.size)

@@ -103,7 +103,7 @@ class LabelConfig:
     window_s: float = 7.7
     pre_s: float = 1.0
     dt_s: float = 0.01
-    smoothness: float = 1e-4
+    smoothness: float = 1e-3
     margin_s: float = 0.3
 
     @property

@@ -141,6 +141,7 @@ def save_weights(weights: PredictorWeights, path: Path) -> None:
             np.savez(fh, meta=np.array(weights.meta.to_json()), **weights.arrays())
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)  # shipped/package data: world-readable like any other file
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -1,0 +1,286 @@
+"""Steps 2–5 of the experiment: design, drop dataset, predictor training, learning signals.
+
+Each function does one step's work into a directory and returns a JSON-ready summary; the
+pipeline (:mod:`companion.experiment.pipeline`) wraps them in artefact reuse and timing.
+
+- :func:`design_step`: Q is the daemon's Q of the mode (thrust: ``1/(τ_q s + 1)³`` at
+  ``control.thrust_q_cutoff_hz``; position: the paper's ``0.4425/(z − 0.3679)``), M the stable
+  causal ``Q·P̂⁻¹`` (:func:`~companion.control.dob.stable_inverse`, which may lengthen Q by a
+  delay — the returned Q is used everywhere), C the daemon's baseline in LTI form. The same M
+  and Q fly the standard and the hybrid DOB. Writes ``design.json`` in the daemon's design
+  file format (``control.design_file``), plus the section-2.3 checks and every learning
+  filter (``learning_filters.npz``: state-space matrices of the LTI ones).
+- :func:`dataset_step`: ``n`` drops in-process with the identified design and the standard
+  DOB, one MCAP log each, then labelled by :func:`companion.predictor.dataset.labels_from_logs`
+  from the logs alone (P̂ read from each log).
+- :func:`train_step`: :func:`companion.predictor.train.train_predictor` (imports torch).
+- :func:`signals_step`: :func:`companion.predictor.signals.compute_learning_signal` per mass
+  and method (torch-free).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import multiprocessing
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from tqdm import tqdm
+
+from companion.control.analysis import check_design
+from companion.control.dob import stable_inverse
+from companion.control.learning import LearningDesign
+from companion.control.lti import DiscreteSS, DiscreteTF
+from companion.daemon.config import CompanionConfig
+from companion.daemon.dob_design import (
+    DobDesign,
+    TfCoeffs,
+    builtin_position_design,
+    builtin_thrust_design,
+)
+from companion.experiment.identify import Mode, baseline_lti
+from sitl.config import PlantConfig
+
+__all__ = [
+    "dataset_step",
+    "design_step",
+    "load_design",
+    "signal_design",
+    "signals_step",
+    "tf_coeffs",
+    "train_step",
+]
+
+_LOG = logging.getLogger(__name__)
+FloatArray = npt.NDArray[np.float64]
+
+
+def tf_coeffs(tf: DiscreteTF) -> TfCoeffs:
+    """A :class:`DiscreteTF` (powers of z) as z⁻¹ coefficient lists."""
+    num, den = np.asarray(tf.num, dtype=float), np.asarray(tf.den, dtype=float)
+    width = max(num.size, den.size)
+    num = np.r_[np.zeros(width - num.size), num]
+    den = np.r_[np.zeros(width - den.size), den]
+    return TfCoeffs.of(num / den[0], den / den[0])
+
+
+def _tf(c: TfCoeffs, dt_s: float) -> DiscreteTF:
+    return DiscreteTF.from_z_inverse(list(c.num), list(c.den), dt_s)
+
+
+def _json_safe(value: Any) -> Any:
+    """Replace complex numbers and numpy scalars so ``json.dumps`` accepts the value."""
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, complex | np.complexfloating):
+        return [float(value.real), float(value.imag)]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return _json_safe(value.tolist())
+    return value
+
+
+def design_step(
+    p_hat: TfCoeffs,
+    *,
+    mode: Mode,
+    hover_thrust: float,
+    methods: list[str],
+    companion: CompanionConfig,
+    out_dir: Path,
+) -> dict[str, Any]:
+    """Step 2 (module docstring). Returns the ``design`` summary of the report."""
+    dt = companion.control.sample_time_s
+    if mode == "thrust":
+        q_c = builtin_thrust_design(hover_thrust=hover_thrust, dt_s=dt,
+                                    q_cutoff_hz=companion.control.thrust_q_cutoff_hz).q  # fmt: skip
+    else:
+        q_c = builtin_position_design(dt_s=dt).q
+    p_tf = _tf(p_hat, dt)
+    inv = stable_inverse(p_tf, _tf(q_c, dt))
+    design = DobDesign(mode, dt, p_hat, tf_coeffs(inv.q), tf_coeffs(inv.m), "experiment",
+                       tuple(inv.actions))  # fmt: skip
+    out_dir.mkdir(parents=True, exist_ok=True)
+    design_file = {"sample_time_s": dt, mode: {"P_hat": p_hat.to_json(),
+                   "Q": design.q.to_json(), "M": design.m.to_json()}}  # fmt: skip
+    (out_dir / "design.json").write_text(json.dumps(design_file, indent=1) + "\n")
+    c = baseline_lti(mode, hover_thrust, dt, companion)
+    checks = check_design(p_tf, c, inv.m, inv.q, inverse_actions=inv.actions)
+    filters: dict[str, FloatArray] = {}
+    learning: dict[str, Any] = {}
+    for method in methods:
+        sd = signal_design(design, hover_thrust=hover_thrust, companion=companion, method=method)
+        ld: LearningDesign = sd.learning
+        learning[method] = _json_safe(ld.report())
+        if ld.filter is not None:
+            for name, mat in (("A", ld.filter.A), ("B", ld.filter.B), ("C", ld.filter.C),
+                              ("D", ld.filter.D)):  # fmt: skip
+                filters[f"{method}_{name}"] = np.asarray(mat, dtype=float)
+    np.savez(out_dir / "learning_filters.npz", **filters)  # type: ignore[arg-type]
+    summary: dict[str, Any] = {
+        "mode": mode,
+        "sample_time_s": dt,
+        "hover_thrust": hover_thrust,
+        "P_hat": p_hat.to_json(),
+        "M": design.m.to_json(),
+        "Q": design.q.to_json(),
+        "C": None if c is None else tf_coeffs(c).to_json(),
+        "C_description": "daemon PX4-style altitude controller, exact LTI form (e → thrust "
+        "deviation)" if c is not None else "none (autopilot loop inside P, C = 0)",
+        "inverse_actions": list(inv.actions),
+        "checks": _json_safe(checks.to_dict()),
+        "learning_filters": learning,
+        "design_file": "design.json",
+        "same_M_Q_for_standard_and_hybrid": True,
+    }
+    (out_dir / "design_summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    return summary
+
+
+def load_design(path: Path, mode: Mode) -> DobDesign:
+    """The design written by :func:`design_step`."""
+    from companion.daemon.dob_design import load_design_file
+
+    d = load_design_file(path, mode)
+    if d is None:
+        raise ValueError(f"{path} has no {mode} design")
+    return d
+
+
+def signal_design(design: DobDesign, *, hover_thrust: float, companion: CompanionConfig,
+                  method: str, stored: Path | None = None) -> Any:  # fmt: skip
+    """:class:`~companion.predictor.signals.SignalDesign` of ``design`` for ``method``; with
+    ``stored`` (a ``learning_filters.npz``) an LTI filter is rebuilt instead of re-solved."""
+    from companion.control.learning import design_learning_filter
+    from companion.predictor.signals import SignalDesign
+
+    lim = companion.limits
+    sd = SignalDesign.for_daemon(design, hover_thrust=hover_thrust, thrust_min=lim.thrust_min,
+                                 thrust_max=lim.thrust_max, method=method)  # fmt: skip
+    if stored is not None and method != "lifted":
+        with np.load(stored) as data:
+            if f"{method}_A" in data:
+                flt = DiscreteSS(data[f"{method}_A"], data[f"{method}_B"], data[f"{method}_C"],
+                                 data[f"{method}_D"], design.dt_s)  # fmt: skip
+                sd._learning = LearningDesign(
+                    method=method, dt_s=design.dt_s, gamma=float("nan"), hinf_norm_T=None,  # type: ignore[arg-type]
+                    hinf_norm_1_plus_GL=None, filter=flt,
+                )  # fmt: skip
+    elif method == "lifted":
+        sd._learning = design_learning_filter("lifted", sd.F, dt_s=design.dt_s,
+                                              horizon=sd.n_steps, norms=True)  # fmt: skip
+    return sd
+
+
+def _fly_dataset_drop(job: tuple[int, float, int, str, DobDesign, PlantConfig, str]) -> float:
+    from companion.simflight import DropFlightConfig, fly_drop
+
+    _i, mass, seed, mode, design, plant, path = job
+    cfg = DropFlightConfig(mass_kg=mass, seed=seed, mode=mode, dob="standard",  # type: ignore[arg-type]
+                           plant=plant, design=design, record_s=8.2)  # fmt: skip
+    return fly_drop(cfg, log_path=Path(path)).wall_time_s
+
+
+def dataset_step(
+    design: DobDesign,
+    plant: PlantConfig,
+    *,
+    n: int,
+    mass_min_kg: float,
+    mass_max_kg: float,
+    seed: int,
+    out_dir: Path,
+    workers: int = 2,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Step 3 (module docstring). Returns the dataset summary."""
+    from companion.predictor.dataset import labels_from_logs
+
+    flights = out_dir / "flights"
+    flights.mkdir(parents=True, exist_ok=True)
+    masses = np.round(np.linspace(mass_min_kg, mass_max_kg, n), 6)
+    jobs = [(i, float(m), seed * 1000 + i, design.mode, design, plant,
+             str(flights / f"drop_{i:03d}_m{m:.4f}kg.mcap")) for i, m in enumerate(masses)]  # fmt: skip
+    bar = tqdm(total=len(jobs), desc="dataset drops", unit="drop", disable=not progress)
+    if workers > 1:
+        ctx = multiprocessing.get_context("fork" if os.name == "posix" else "spawn")
+        with ctx.Pool(workers) as pool:
+            for _ in pool.imap_unordered(_fly_dataset_drop, jobs):
+                bar.update()
+    else:
+        for job in jobs:
+            _fly_dataset_drop(job)
+            bar.update()
+    bar.close()
+    ds = labels_from_logs(flights, out_dir, capacity_kg=plant.payload_capacity_kg,
+                          progress=progress)  # fmt: skip
+    fit = np.asarray([f.get("fit_rms_m", np.nan) for f in ds.manifest.get("files", [])])
+    return {
+        "n": int(ds.masses_kg.size),
+        "mass_range_kg": [float(ds.masses_kg.min()), float(ds.masses_kg.max())],
+        "dob": "standard",
+        "seeds": [j[2] for j in jobs],
+        "label_rms": float(np.sqrt(np.mean(ds.labels**2))),
+        "label_fit_rms_m_max": float(np.nanmax(fit)) if fit.size else None,
+        "labels_sha256": ds.labels_sha256,
+    }
+
+
+def train_step(dataset_dir: Path, out_dir: Path, *, iterations: int, seed: int,
+               decimation: int, progress: bool = True) -> dict[str, Any]:  # fmt: skip
+    """Step 4: train the predictor (torch imported here only)."""
+    from companion.predictor.dataset import load_dataset
+    from companion.predictor.train import TrainConfig, train_predictor, write_outputs
+
+    ds = load_dataset(dataset_dir)
+    cfg = TrainConfig(iterations=iterations, seed=seed, decimation=decimation)
+    res = train_predictor(ds.masses_kg, ds.labels, dt_s=ds.dt_s, capacity_kg=ds.capacity_kg,
+                          mode=ds.mode, config=cfg, progress=progress)  # fmt: skip
+    write_outputs(res, out_dir, extra_report={"dataset_sha256": ds.labels_sha256})
+    rep = res.report
+    return {k: rep[k] for k in ("final_train_rmse", "final_val_rmse", "min_val_rmse",
+            "label_rms", "n_samples", "wall_time_s", "weights_sha256")}  # fmt: skip
+
+
+def signals_step(
+    design: DobDesign,
+    *,
+    hover_thrust: float,
+    companion: CompanionConfig,
+    weights: Path,
+    filters: Path,
+    masses: list[float],
+    methods: list[str],
+    out_dir: Path,
+) -> dict[str, Any]:
+    """Step 5: ``signals.npz`` with ``<method>_<mass>_{d_l,e_p,e_a_pred,d_p,d_hat_p}``."""
+    from companion.control.augment import simulate_simulated_system
+    from companion.predictor.inference import Predictor
+    from companion.predictor.signals import compute_learning_signal
+
+    pred = Predictor.load(weights)
+    arrays: dict[str, FloatArray] = {}
+    summary: dict[str, Any] = {}
+    for method in methods:
+        sd = signal_design(design, hover_thrust=hover_thrust, companion=companion,
+                           method=method, stored=filters)  # fmt: skip
+        for m in masses:
+            sig = compute_learning_signal(sd, pred, m)
+            sim = simulate_simulated_system(sd.p_hat, sd.c, sd.m, sd.q, sig.d_p)
+            tag = f"{method}_{m:.4f}"
+            arrays.update({f"{tag}_d_l": sig.d_l, f"{tag}_e_p": sig.e_p,
+                           f"{tag}_e_a_pred": sig.e_a_pred, f"{tag}_d_p": sig.d_p,
+                           f"{tag}_d_hat_p": np.asarray(sim["d_hat_p"], dtype=float)})  # fmt: skip
+            summary[tag] = {"e_p_l2_m": float(np.linalg.norm(sig.e_p)),
+                            "e_a_pred_l2_m": float(np.linalg.norm(sig.e_a_pred)),
+                            "d_l_peak": float(np.max(np.abs(sig.d_l)))}  # fmt: skip
+    out_dir.mkdir(parents=True, exist_ok=True)
+    np.savez(out_dir / "signals.npz", **arrays)  # type: ignore[arg-type]
+    return summary
