@@ -79,6 +79,7 @@ class TelemetryBuilder:
             mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._global_position_int,
             mavlink.MAVLINK_MSG_ID_HOME_POSITION: self._home_position,
             mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
+            mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET: self._attitude_target,
         }
 
     def can_build(self, msg_id: int) -> bool:
@@ -118,6 +119,14 @@ class TelemetryBuilder:
     def _attitude(self, mav: Any, state: VehicleState) -> Any:
         return mav.attitude_encode(
             _ms(state), state.roll_rad, state.pitch_rad, state.yaw_rad, 0.0, 0.0, 0.0
+        )
+
+    def _attitude_target(self, mav: Any, state: VehicleState) -> Any:
+        # PX4 streams the attitude setpoint with the collective thrust it is commanding (the
+        # plant's thrust command here), which lets an offboard client enter bumplessly.
+        # Body rates unknown: type_mask ignores them (bits 0..2).
+        return mav.attitude_target_encode(
+            _ms(state), 0b0000_0111, list(state.q_wxyz), 0.0, 0.0, 0.0, float(state.thrust_norm)
         )
 
     def _global_position_int(self, mav: Any, state: VehicleState) -> Any:

@@ -12,12 +12,16 @@ vehicle steps or the endpoint touches it) before reading the vehicle.
 
 Events file (``--events FILE``): one JSON object per line, flushed as written, each with
 ``t_s`` (simulated seconds), ``wall_t_s`` (Unix time), ``source`` (``vehicle``, ``endpoint``,
-``fault`` or ``sitl``) and ``kind``. Endpoint kinds: ``command`` (command, name, params,
-result, result_name, link), ``command_ack`` (a deferred ack), ``param_set``, ``peer`` (first
+``fault`` or ``sitl``) and ``kind``. Endpoint kinds: ``command`` (command, name, params with
+NaN as null, result, result_name, link, endpoint_handled — true for REQUEST_MESSAGE and the
+message-interval commands the endpoint answers itself), ``command_ack`` (a deferred final ack,
+e.g. DO_GRIPPER's ACCEPTED after IN_PROGRESS), ``param_set``, ``peer`` (first
 heartbeat from a client on a link), ``counts`` (cumulative counts of received
 ``set_attitude_target``, ``set_position_target_local_ned``, ``vision_position_estimate`` and
 ``odometry`` messages, written each second while they change and at exit). Vehicle kinds are
-whatever ``SimVehicle.events`` holds (mode changes, arming, release, ...).
+whatever ``SimVehicle.events`` holds (``mode``, ``armed``, ``in_air``, ``release_command``,
+``payload_released``, ``vision_started``, ...). ``fault`` kind ``fault_request`` records each
+fault query and its reply; ``sitl`` kinds ``start`` and ``stop`` (with link packet counters).
 """
 
 from __future__ import annotations

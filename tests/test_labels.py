@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -87,3 +89,31 @@ def test_labels_short_log_rejected() -> None:
     )
     with pytest.raises(ValueError, match="too short"):
         compute_label(short, P_NUM, P_DEN)
+
+
+def test_labels_from_log_equal_labels_in_memory(tmp_path: Path) -> None:
+    """A simulated drop's label from its MCAP file equals the one from the in-memory flight."""
+    from companion.predictor.labels import trace_from_log
+    from companion.simflight import DropFlightConfig, fly_drop
+
+    path = tmp_path / "drop.mcap"
+    flight = fly_drop(DropFlightConfig(mass_kg=0.095, seed=2), log_path=path)
+    assert flight.design is not None
+    num, den = flight.design.p_hat.num, flight.design.p_hat.den
+    mem = compute_label(flight.trace(), num, den)
+    disk = compute_label(trace_from_log(path), num, den)
+    np.testing.assert_array_equal(mem.d, disk.d)
+    assert mem.offset == disk.offset
+    assert trace_from_log(path).mass_kg == 0.095
+
+
+def test_labels_independent_of_dob_setting() -> None:
+    """The same drop flown without DOB and with the standard DOB gives labels within 5 %."""
+    from companion.simflight import DropFlightConfig, fly_drop
+
+    labs = []
+    for dob in ("none", "standard"):
+        f = fly_drop(DropFlightConfig(mass_kg=0.145, seed=3, dob=dob))  # type: ignore[arg-type]
+        assert f.design is not None
+        labs.append(compute_label(f.trace(), f.design.p_hat.num, f.design.p_hat.den).d)
+    assert np.linalg.norm(labs[0] - labs[1]) / np.linalg.norm(labs[1]) < 0.05

@@ -35,9 +35,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import scipy.linalg
-import scipy.optimize
-import scipy.signal
 
 __all__ = ["DiscreteLTI", "DiscreteSS", "DiscreteTF", "as_ss", "as_tf", "check_ss_shapes"]
 
@@ -195,6 +192,7 @@ class DiscreteLTI(abc.ABC):
         [0, π/dt_s], then a bounded scalar maximisation between the neighbours of each of the
         five best grid points (relative accuracy ~1e-10 for smooth peaks).
         """
+        import scipy.optimize  # lazy: the daemon's flying path never needs scipy
         if not self.is_stable():
             return math.inf
         nyq = math.pi / self.dt_s
@@ -231,6 +229,7 @@ class DiscreteLTI(abc.ABC):
 
     def parallel(self, other: DiscreteLTI) -> DiscreteLTI:
         """Sum ``self + other`` of two blocks with the same input; TF if both are TFs."""
+        import scipy.linalg  # lazy: the daemon's flying path never needs scipy
         dt = _same_dt(self, other)
         if isinstance(self, DiscreteTF) and isinstance(other, DiscreteTF):
             num = np.polyadd(np.polymul(self.num, other.den), np.polymul(other.num, self.den))
@@ -241,6 +240,7 @@ class DiscreteLTI(abc.ABC):
 
     def feedback(self, other: DiscreteLTI | float = 1.0, sign: int = -1) -> DiscreteLTI:
         """Close the loop ``y = self{u + sign·other{y}}`` (``sign=-1``: negative feedback)."""
+        import scipy.linalg  # lazy: the daemon's flying path never needs scipy
         if isinstance(other, DiscreteLTI):
             h = other
         else:
@@ -366,6 +366,7 @@ class DiscreteTF(DiscreteLTI):
     # --- batch / analysis ----------------------------------------------------------------
     def simulate(self, u: ArrayLike, x0: ArrayLike | None = None) -> FloatArray:
         """``scipy.signal.lfilter`` response to ``u``; ``x0`` is a DF-II-transposed state."""
+        import scipy.signal  # lazy: the daemon's flying path never needs scipy
         uu = np.asarray(u, dtype=float).ravel()
         if self._n == 0:
             return self._b0 * uu
@@ -375,6 +376,7 @@ class DiscreteTF(DiscreteLTI):
 
     def to_ss(self) -> DiscreteSS:
         """Controllable canonical form (``scipy.signal.tf2ss``)."""
+        import scipy.signal  # lazy: the daemon's flying path never needs scipy
         if self._n == 0:
             return DiscreteSS(
                 np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), [[self._b0]], self.dt_s
@@ -522,6 +524,7 @@ class DiscreteSS(DiscreteLTI):
 
         Returns ``(N,)`` for single-output systems, else ``(N, p)``.
         """
+        import scipy.signal  # lazy: the daemon's flying path never needs scipy
         uu = np.asarray(u, dtype=float)
         uu = uu.reshape(-1, 1) if uu.ndim == 1 else uu
         if self._n == 0:
@@ -538,6 +541,7 @@ class DiscreteSS(DiscreteLTI):
 
     def to_tf(self) -> DiscreteTF:
         """SISO transfer function via ``scipy.signal.ss2tf``."""
+        import scipy.signal  # lazy: the daemon's flying path never needs scipy
         self._need_siso()
         if self._n == 0:
             return DiscreteTF([self._D0], [1.0], self.dt_s)

@@ -9,10 +9,10 @@ hybrid/standard and standard/none, which the table prints for both.
 
 from __future__ import annotations
 
-import json
 import math
-from importlib import resources
 from typing import Any
+
+from companion.control.preset import load_eq34
 
 __all__ = ["COMPARE_NOTE", "markdown_table", "paper_results", "ratios", "text_table"]
 
@@ -24,8 +24,7 @@ COMPARE_NOTE = (
 
 def paper_results() -> dict[str, Any]:
     """``results`` of ``companion/data/eq34.json`` (keys "0.095", "0.145")."""
-    raw = json.loads(resources.files("companion.data").joinpath("eq34.json").read_text())
-    res: dict[str, Any] = raw["results"]
+    res: dict[str, Any] = load_eq34()["results"]
     return res
 
 

@@ -1,8 +1,9 @@
 """On-disk cache of per-mass learning signals.
 
-One entry per quantised mass (default resolution 1 g): ``m00095g.npz`` holding the arrays of
-a :class:`LearningSignal` plus the design hash, and a sidecar ``m00095g.json`` with the SHA-256
-of the ``.npz`` bytes and the design hash. The design hash (:func:`design_hash`) covers
+One entry per namespace (e.g. ``thrust-lifted``: mode and learning-filter method, so signal
+families coexist) and quantised mass (default resolution 1 g): ``thrust-lifted_m000095x1000ug.npz``
+holding the arrays of a :class:`LearningSignal` plus the design hash, and a sidecar ``.json``
+with the SHA-256 of the ``.npz`` bytes and the design hash. The design hash (:func:`design_hash`) covers
 everything that determines a signal: P̂, C, M, Q coefficients, the learning-filter method and
 its parameters, the predictor weights hash and the sample time.
 
@@ -154,23 +155,29 @@ class SignalCache:
         """The cache's grid mass for ``mass_kg``, kg."""
         return round(mass_kg / self.mass_resolution_kg) * self.mass_resolution_kg
 
-    def _stem(self, mass_kg: float) -> str:
+    def _stem(self, mass_kg: float, namespace: str) -> str:
         steps = round(mass_kg / self.mass_resolution_kg)
         res_ug = round(self.mass_resolution_kg * 1e6)
-        return f"m{steps:06d}x{res_ug}ug"
+        prefix = f"{namespace}_" if namespace else ""
+        return f"{prefix}m{steps:06d}x{res_ug}ug"
 
-    def paths(self, mass_kg: float) -> tuple[Path, Path]:
-        """(entry .npz, sidecar .json) for ``mass_kg``."""
-        stem = self._stem(mass_kg)
+    def paths(self, mass_kg: float, namespace: str = "") -> tuple[Path, Path]:
+        """(entry .npz, sidecar .json) for ``mass_kg``. ``namespace`` (e.g. ``thrust-lifted``)
+        separates signal families that coexist; within one, a new design hash is stale."""
+        if namespace and not all(ch.isalnum() or ch in "-_." for ch in namespace):
+            raise ValueError(f"cache namespace {namespace!r} must be [A-Za-z0-9._-]")
+        stem = self._stem(mass_kg, namespace)
         return self.directory / f"{stem}.npz", self.directory / f"{stem}.json"
 
-    def _discard(self, mass_kg: float) -> None:
-        for p in self.paths(mass_kg):
+    def _discard(self, mass_kg: float, namespace: str) -> None:
+        for p in self.paths(mass_kg, namespace):
             p.unlink(missing_ok=True)
 
-    def lookup(self, mass_kg: float, key: str) -> tuple[CacheStatus, LearningSignal | None]:
+    def lookup(
+        self, mass_kg: float, key: str, *, namespace: str = ""
+    ) -> tuple[CacheStatus, LearningSignal | None]:
         """Find the entry for ``mass_kg`` made for design hash ``key``."""
-        npz_path, side_path = self.paths(mass_kg)
+        npz_path, side_path = self.paths(mass_kg, namespace)
         if not npz_path.exists() and not side_path.exists():
             return CacheStatus.MISS, None
         try:
@@ -185,7 +192,7 @@ class SignalCache:
                     str(side["key"])[:12],
                     key[:12],
                 )
-                self._discard(mass_kg)
+                self._discard(mass_kg, namespace)
                 return CacheStatus.STALE, None
             with np.load(io.BytesIO(blob), allow_pickle=False) as data:
                 if str(data["key"]) != key:
@@ -199,18 +206,18 @@ class SignalCache:
                 )
         except (OSError, ValueError, KeyError, TypeError, EOFError) as exc:
             _LOG.warning("corrupt learning-signal entry %s (%s); rebuilding", npz_path, exc)
-            self._discard(mass_kg)
+            self._discard(mass_kg, namespace)
             return CacheStatus.CORRUPT, None
         return CacheStatus.HIT, signal
 
-    def get(self, mass_kg: float, key: str) -> LearningSignal | None:
+    def get(self, mass_kg: float, key: str, *, namespace: str = "") -> LearningSignal | None:
         """The cached signal, or ``None`` on miss/stale/corrupt."""
-        return self.lookup(mass_kg, key)[1]
+        return self.lookup(mass_kg, key, namespace=namespace)[1]
 
-    def put(self, signal: LearningSignal) -> Path:
+    def put(self, signal: LearningSignal, *, namespace: str = "") -> Path:
         """Store ``signal`` atomically under its mass; return the entry path."""
         self.directory.mkdir(parents=True, exist_ok=True)
-        npz_path, side_path = self.paths(signal.mass_kg)
+        npz_path, side_path = self.paths(signal.mass_kg, namespace)
         buf = io.BytesIO()
         np.savez(
             buf,

@@ -4,7 +4,8 @@ For a payload mass m:
 
 1. ``d_p = predictor(m)`` — the LSTM's disturbance prediction (torch-free numpy inference);
 2. the simulated system (eq. 19: P̂, C, M, Q from zero state, reference 0 — deviation
-   variables about the hover) driven by d_p gives the tracking error ``e_p``;
+   variables about the hover) driven by d_p gives the tracking error ``e_p`` (computed as a
+   convolution with its impulse response, which H1's simulator produces once per design);
 3. the learning filter (``design_learning_filter(method, F)``, designed once per
    :class:`SignalDesign`) maps e_p to ``d_l``;
 4. for the report, the actual system under Assumption 1 (P = P̂, d_a = d_p) with d_l added gives
@@ -76,6 +77,7 @@ class SignalDesign:
     n_steps: int = 770
     _F: AugmentedPlant | None = field(default=None, repr=False)
     _learning: LearningDesign | None = field(default=None, repr=False)
+    _impulses: tuple[FloatArray, FloatArray] | None = field(default=None, repr=False)
 
     @classmethod
     def for_daemon(
@@ -148,6 +150,38 @@ class SignalDesign:
             )
         return self._learning
 
+    @property
+    def impulse_responses(self) -> tuple[FloatArray, FloatArray]:
+        """(h_ep, h_ea): impulse responses over ``n_steps`` of d_p → e_p (simulated system,
+        eq. 19) and d_l → e_a (G, actual system with P = P̂), from H1's simulators once.
+
+        Both systems are LTI from zero state with reference 0, so ``e_p = h_ep * d_p`` and,
+        under Assumption 1, ``e_a = e_p + h_ea * d_l`` (convolutions, truncated to n_steps).
+        """
+        if self._impulses is None:
+            n = self.n_steps
+            imp = np.zeros(n)
+            imp[0] = 1.0
+            h_ep = simulate_simulated_system(self.p_hat, self.c, self.m, self.q, imp)["e_p"]
+            act = simulate_actual_system(self.p_hat, self.c, self.m, self.q, np.zeros(n), imp)
+            self._impulses = (
+                np.asarray(h_ep, dtype=np.float64),
+                np.asarray(act["e_a"], dtype=np.float64),
+            )
+        return self._impulses
+
+    def e_p(self, d_p: FloatArray) -> FloatArray:
+        """Simulated tracking error (m) for the disturbance d_p (DOB-channel units)."""
+        h_ep, _ = self.impulse_responses
+        out: FloatArray = np.convolve(h_ep, d_p)[: d_p.size]
+        return out
+
+    def e_a(self, e_p: FloatArray, d_l: FloatArray) -> FloatArray:
+        """Predicted actual tracking error (m) with the learning signal d_l added."""
+        _, h_ea = self.impulse_responses
+        out: FloatArray = e_p + np.convolve(h_ea, d_l)[: d_l.size]
+        return out
+
     def hash_parts(self) -> dict[str, Any]:
         """What the cache key covers (all but the predictor)."""
         return {
@@ -172,15 +206,13 @@ def compute_learning_signal(
     n = design.n_steps
     if d_p.size != n:
         d_p = np.interp(np.arange(n), np.arange(d_p.size), d_p)
-    sim = simulate_simulated_system(design.p_hat, design.c, design.m, design.q, d_p)
-    e_p = np.asarray(sim["e_p"], dtype=np.float64)
+    e_p = design.e_p(d_p)
     d_l = np.asarray(design.learning.learning_signal(e_p), dtype=np.float64)
-    act = simulate_actual_system(design.p_hat, design.c, design.m, design.q, d_p, d_l)
     return LearningSignal(
         mass_kg=mass_kg,
         d_l=d_l,
         e_p=e_p,
-        e_a_pred=np.asarray(act["e_a"], dtype=np.float64),
+        e_a_pred=design.e_a(e_p, d_l),
         d_p=d_p,
         key=key,
         dt_s=design.dt_s,
@@ -212,6 +244,7 @@ class LearningSignalProvider:
         self.key = design_hash(
             {**design.hash_parts(), "predictor_sha256": predictor.weights_hash}
         )
+        self.namespace = f"{design.mode}-{design.method}"
         self.last_status: CacheStatus | None = None
         self._memory: dict[float, LearningSignal] = {}
 
@@ -227,7 +260,7 @@ class LearningSignalProvider:
             self.last_status = CacheStatus.HIT
             return self._memory[m]
         if self.cache is not None:
-            status, sig = self.cache.lookup(m, self.key)
+            status, sig = self.cache.lookup(m, self.key, namespace=self.namespace)
             self.last_status = status
             if sig is not None:
                 self._memory[m] = sig
@@ -241,6 +274,6 @@ class LearningSignalProvider:
             key=self.key, dt_s=sig.dt_s,
         )
         if self.cache is not None:
-            self.cache.put(sig)
+            self.cache.put(sig, namespace=self.namespace)
         self._memory[m] = sig
         return sig

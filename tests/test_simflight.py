@@ -1,0 +1,40 @@
+"""In-process drop flight: the daemon's MCAP topics, hover before the release, the drop."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from companion.flightlog import read_flight_log
+from companion.simflight import DropFlightConfig, fly_drop
+
+
+def test_simflight_writes_daemon_topics(tmp_path: Path) -> None:
+    """A drop flight logs /config, /pose, /setpoint, /dob, /telemetry, /event, /drop_report."""
+    path = tmp_path / "drop.mcap"
+    f = fly_drop(DropFlightConfig(mass_kg=0.12, seed=4), log_path=path)
+    log = read_flight_log(path)
+    for topic in ("/config", "/pose", "/setpoint", "/dob", "/telemetry", "/event", "/drop_report"):
+        assert log.get(topic), topic
+    kinds = [m["kind"] for _, m in log["/event"]]
+    assert "drop_command" in kinds and "release_ack" in kinds
+    assert f.release_ack == 0
+    assert not log.truncated
+    dob = [m for _, m in log["/dob"]]
+    assert dob == f.messages["/dob"]
+    t = np.array([m["t_s"] for m in dob])
+    assert np.allclose(np.diff(t), 0.01, atol=1e-6)
+
+
+def test_simflight_hovers_then_drops(tmp_path: Path) -> None:
+    """Before the release the vehicle hovers at 1 m; after it, it rises and recovers."""
+    f = fly_drop(DropFlightConfig(mass_kg=0.19, seed=1))
+    tr = f.trace()
+    k0 = int(np.searchsorted(tr.t_s, tr.t_drop_s))
+    pre = tr.z_m[k0 - 100 : k0]
+    assert abs(pre.mean() - 1.0) < 0.02
+    post = tr.z_m[k0 : k0 + 770]
+    assert post.max() - 1.0 > 0.02
+    assert f.report["l2_m"] > 0
+    assert any(e["kind"] == "payload_released" for e in f.vehicle_events)
