@@ -15,6 +15,7 @@ from collections.abc import Sequence
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "design": ("companion.control.design_cli", "design M, Q, L and print the design report"),
     "run": ("companion.daemon.run_cli", "run the companion daemon"),
+    "payload": ("companion.daemon.payload_cli", "show or confirm the persisted payload state"),
     "dataset": ("companion.predictor.dataset_cli", "fly or read the drop dataset"),
     "train": ("companion.predictor.train_cli", "train the disturbance predictor (needs torch)"),
     "precompute": ("companion.predictor.precompute_cli", "fill the learning-signal cache"),

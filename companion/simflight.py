@@ -5,10 +5,11 @@ One call to :func:`fly_drop` does what the daemon does on a real drone, with the
 
 1. arm, NAV_TAKEOFF to ``hover_alt_m`` (PX4 hold), wait ``takeoff_s``;
 2. engage the :class:`~companion.daemon.control_law.ControlLaw` bumplessly at the current pose
-   (DOB off), stream setpoints for 0.3 s, switch to offboard, then turn the DOB of the flight on
-   (``dob``; the hybrid DOB only at the drop) and hover ``settle_s``;
+   (DOB off), stream setpoints for 0.3 s, switch to offboard and hover ``settle_s`` on the
+   baseline controller alone — as the daemon does: its DOB is off until the drop;
 3. send the release (``DO_GRIPPER`` release, as the daemon's default ``gripper`` method) and, in
-   the same sample, :meth:`ControlLaw.begin_drop` (Algorithm 1: d̂_l starts at the next sample);
+   the same sample, :meth:`ControlLaw.begin_drop`, which switches the flight's DOB setting on
+   (``dob``, bumplessly from zero state) and starts d̂_l at the next sample (Algorithm 1);
 4. record ``record_s`` after the drop command.
 
 Per mocap pose (100 Hz, with the SITL's noise and latency) the control law is stepped and the
@@ -150,7 +151,10 @@ def _send(v: SimVehicle, sp: Any) -> None:
         v.set_attitude_target(q_wxyz=q, thrust_norm=sp.thrust_norm)
     else:
         v.set_position_target_local_ned(
-            x_m=sp.x_ned_m, y_m=sp.y_ned_m, z_m=sp.z_ned_m, yaw_rad=math.radians(sp.yaw_deg),
+            x_m=sp.x_ned_m,
+            y_m=sp.y_ned_m,
+            z_m=sp.z_ned_m,
+            yaw_rad=math.radians(sp.yaw_deg),
             type_mask=0b0000_1111_1111_1000,  # position only (ignore vel, acc, yaw rate)
         )
 
@@ -188,8 +192,17 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
     flight = DropFlight(config=cfg, log_path=log_path, design=design)
     dt = comp.control.sample_time_s
     try:
-        rec.write("/event", 0.0, {"kind": "start", "autopilot": "px4", "hover_thrust": hover,
-                                  "hover_thrust_source": "param", "design": design.to_json()})
+        rec.write(
+            "/event",
+            0.0,
+            {
+                "kind": "start",
+                "autopilot": "px4",
+                "hover_thrust": hover,
+                "hover_thrust_source": "param",
+                "design": design.to_json(),
+            },
+        )
         if v.handle_command_long(mav.MAV_CMD_COMPONENT_ARM_DISARM, [1, 0, 0, 0, 0, 0, 0]) != 0:
             raise RuntimeError("SITL refused to arm")
         nan = math.nan
@@ -198,7 +211,6 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
             raise RuntimeError("SITL refused the take-off")
         controlling = False
         offboard_at = math.inf
-        dob_at = math.inf
         drop_at = math.inf
         end_at = math.inf
         n_tel = 0
@@ -212,8 +224,15 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
             for cmd, result in v.pop_command_acks():
                 if cmd == mav.MAV_CMD_DO_GRIPPER:
                     flight.release_ack = result
-                    rec.write("/event", t, {"kind": "release_ack", "result": result,
-                                            "ack": {"command": cmd, "result": result}})
+                    rec.write(
+                        "/event",
+                        t,
+                        {
+                            "kind": "release_ack",
+                            "result": result,
+                            "ack": {"command": cmd, "result": result},
+                        },
+                    )
             poses = v.mocap_poses()
             if not controlling and t >= t_engage and poses:
                 p = poses[-1]
@@ -228,8 +247,16 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
                     _send(v, out.setpoint)
                     rec.write("/setpoint", t, out.setpoint.to_log())
                     rec.write("/dob", t, out.dob.to_log())
-                pose = {"seq": p.seq, "x_m": p.x_m, "y_m": p.y_m, "z_m": p.z_m,
-                        "qw": p.qw, "qx": p.qx, "qy": p.qy, "qz": p.qz}
+                pose = {
+                    "seq": p.seq,
+                    "x_m": p.x_m,
+                    "y_m": p.y_m,
+                    "z_m": p.z_m,
+                    "qw": p.qw,
+                    "qx": p.qx,
+                    "qy": p.qy,
+                    "qz": p.qz,
+                }
                 rec.write("/pose", t, pose)
                 v.receive_vision_pose(x_ned_m=p.x_m, y_ned_m=-p.y_m, z_ned_m=-p.z_m)
             if t >= offboard_at:
@@ -239,24 +266,28 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
                 )
                 if r != 0:
                     raise RuntimeError(f"SITL refused offboard (MAV_RESULT {r})")
-                rec.write("/event", t, {"kind": "mode", "action": "offboard",
-                                        "z_ref_m": cfg.hover_alt_m})
-                dob_at = t + 0.5
-            if t >= dob_at:
-                dob_at = math.inf
-                law.set_dob("standard" if cfg.dob == "hybrid" else cfg.dob)
+                rec.write(
+                    "/event", t, {"kind": "mode", "action": "offboard", "z_ref_m": cfg.hover_alt_m}
+                )
                 drop_at = t + cfg.settle_s
             if t >= drop_at:
                 drop_at = math.inf
                 r = v.handle_command_long(mav.MAV_CMD_DO_GRIPPER, [1, 0, 0, 0, 0, 0, 0])
                 law.begin_drop(cfg.d_l, cfg.dob, t)
                 flight.t_drop_s = t
-                rec.write("/event", t, {
-                    "kind": "drop_command", "mass_kg": cfg.mass_kg, "dob": cfg.dob,
-                    "method": cfg.method, "release": "gripper",
-                    "d_l_samples": 0 if cfg.d_l is None else int(np.size(cfg.d_l)),
-                    "immediate_result": r,
-                })
+                rec.write(
+                    "/event",
+                    t,
+                    {
+                        "kind": "drop_command",
+                        "mass_kg": cfg.mass_kg,
+                        "dob": cfg.dob,
+                        "method": cfg.method,
+                        "release": "gripper",
+                        "d_l_samples": 0 if cfg.d_l is None else int(np.size(cfg.d_l)),
+                        "immediate_result": r,
+                    },
+                )
                 end_at = t + cfg.record_s
             if t >= end_at - 1e-9:
                 break
@@ -264,13 +295,24 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
         from companion.metrics import compute_drop_metrics
 
         met = compute_drop_metrics(
-            window.t_s, window.z_m, window.z_ref_m, flight.t_drop_s,
-            comp.payload.window_s, 1.0 / dt,
+            window.t_s,
+            window.z_m,
+            window.z_ref_m,
+            flight.t_drop_s,
+            comp.payload.window_s,
+            1.0 / dt,
         )
         flight.report = {
-            "accepted": True, "completed": True, "code": "ok", "error": None,
-            "mass_kg": cfg.mass_kg, "dob": cfg.dob, "method": cfg.method,
-            "l2_m": met.l2_m, "max_dev_m": met.max_dev_m, "ss_err_m": met.ss_err_m,
+            "accepted": True,
+            "completed": True,
+            "code": "ok",
+            "error": None,
+            "mass_kg": cfg.mass_kg,
+            "dob": cfg.dob,
+            "method": cfg.method,
+            "l2_m": met.l2_m,
+            "max_dev_m": met.max_dev_m,
+            "ss_err_m": met.ss_err_m,
             "log": None if log_path is None else str(log_path),
         }
         rec.write("/drop_report", v.time_s, flight.report)
@@ -279,6 +321,7 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
     flight.messages = rec.messages
     flight.vehicle_events = list(v.events)
     flight.wall_time_s = time.monotonic() - wall0
-    _LOG.debug("drop %.3f kg (seed %d) flown in %.2f s wall", cfg.mass_kg, cfg.seed,
-               flight.wall_time_s)
+    _LOG.debug(
+        "drop %.3f kg (seed %d) flown in %.2f s wall", cfg.mass_kg, cfg.seed, flight.wall_time_s
+    )
     return flight

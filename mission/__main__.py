@@ -60,7 +60,9 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("alt_m", type=_number_or_string, metavar="ALT_M", help="altitude, m")
     p = sub.add_parser("drop", parents=[common], help="release the payload")
     p.add_argument("mass_kg", type=_number_or_string, metavar="MASS_KG", help="mass, kg")
-    p.add_argument("--dob", default="hybrid", help="none | standard | hybrid")
+    p.add_argument(
+        "--dob", default=None, help="none | standard | hybrid (default: the daemon's control.dob)"
+    )
     p.add_argument("--method", default=None, help="learning-filter method (daemon default)")
     p = sub.add_parser("goto", parents=[common], help="fly to a point (if offered)")
     p.add_argument("x_m", type=_number_or_string, metavar="X_M")

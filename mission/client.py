@@ -252,14 +252,16 @@ async def goto(
 async def drop(
     mass_kg: float,
     *,
-    dob: DobSetting = "hybrid",
+    dob: DobSetting | None = None,
     method: str | None = None,
     vehicle: str = DEFAULT_VEHICLE,
     connect: str = DEFAULT_CONNECT,
     timeout_s: float = DEFAULT_TIMEOUT_S,
     token: bytes | None = None,
 ) -> DropReport:
-    """Release a payload of ``mass_kg`` kilograms; returns the report after the 7.7 s window."""
+    """Release a payload of ``mass_kg`` kilograms; returns the report after the 7.7 s window.
+
+    ``dob``: ``None`` lets the daemon use its configured default (``control.dob``)."""
     common = {"vehicle": vehicle, "connect": connect, "timeout_s": timeout_s, "token": token}
     args = {"mass_kg": mass_kg, "dob": dob, "method": method}
     return await _typed("drop", DropReport, args, common)

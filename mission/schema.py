@@ -21,8 +21,8 @@ the canonical JSON of the rest of the body) and is checked by the daemon for the
 move the vehicle. Unknown fields are refused. Units: ``alt_m``
 metres above the takeoff point (z up), ``x_m``/``y_m`` metres in the mocap world frame,
 ``mass_kg`` kilograms. ``dob`` chooses the disturbance observer for this drop (``none``,
-``standard``, ``hybrid``); ``method`` the learning-filter design (``paper``, ``weighted``,
-``lifted``; ``null``: the daemon's default).
+``standard``, ``hybrid``; ``null`` or absent: the daemon's ``control.dob``); ``method`` the
+learning-filter design (``paper``, ``weighted``, ``lifted``; ``null``: the daemon's default).
 
 Every reply has ``{"v": 1, "cmd": …, "accepted": bool, "completed": bool, "code": str,
 "error": str | null, "request_id": …}``. A reply is sent when the command has finished
@@ -32,8 +32,8 @@ Every reply has ``{"v": 1, "cmd": …, "accepted": bool, "completed": bool, "cod
 adds ``mass_kg, dob, method, l2_m, max_dev_m, ss_err_m, log`` (metres, kilograms, the flight
 log path) and the status reply (:class:`StatusReply`) the vehicle state.
 
->>> validate_request("drop", {"v": 1, "cmd": "drop", "mass_kg": 0.095}).dob
-'hybrid'
+>>> validate_request("drop", {"v": 1, "cmd": "drop", "mass_kg": 0.095}).dob is None
+True
 >>> validate_request("drop", {"v": 1, "cmd": "drop", "mass_kg": "0.095"})
 Traceback (most recent call last):
 ...
@@ -98,6 +98,8 @@ class ReplyCode(StrEnum):
     NOT_HOVERING = "not_hovering"
     NOT_LANDED = "not_landed"
     ALREADY_RELEASED = "already_released"
+    #: no payload is known to be attached (fresh or corrupt state, never confirmed)
+    PAYLOAD_UNKNOWN = "payload_unknown"
     BUSY = "busy"  #: another command is in progress
     FAILSAFE = "failsafe"  #: a failsafe is active
     ABORTED = "aborted"  #: accepted, but stopped before completing
@@ -143,7 +145,8 @@ class DropRequest(_Request):
 
     cmd: Literal["drop"]
     mass_kg: _Finite = Field(gt=0.0)
-    dob: DobSetting = "hybrid"
+    #: ``None``: the daemon's configured default (``control.dob``).
+    dob: DobSetting | None = None
     method: str | None = Field(default=None, max_length=32, pattern=r"^[a-z_]+$")
 
 

@@ -36,7 +36,8 @@ def test_cache_hit_and_miss(tmp_path: Path) -> None:
     sig = _signal(0.095, key)
     cache.put(sig)
     status, got = cache.lookup(0.095, key)
-    assert status is CacheStatus.HIT and got is not None
+    assert status is CacheStatus.HIT
+    assert got is not None
     np.testing.assert_array_equal(got.d_l, sig.d_l)
     np.testing.assert_array_equal(got.e_a_pred, sig.e_a_pred)
     assert cache.lookup(0.145, key) == (CacheStatus.MISS, None)

@@ -76,7 +76,9 @@ def _start_daemon(sitl: SitlHandle, tmp: Path, *, mode: str, extra: str = "") ->
     cfg.write_text(
         f'[vehicle]\nmavlink_url = "{sitl.mavsdk_url}"\n'
         f'[zenoh]\nconnect = ["{sitl.zenoh_endpoint}"]\nlisten = ["{listen}"]\n'
-        f'[control]\nmode = "{mode}"\n[log]\ndirectory = "{tmp / "logs"}"\n{extra}'
+        f'[control]\nmode = "{mode}"\n[log]\ndirectory = "{tmp / "logs"}"\n'
+        f'[state]\ndirectory = "{tmp / "state"}"\n'
+        f"[payload]\nassume_attached_on_start = true\n{extra}"
     )
     err = tmp / "daemon-stderr.log"
     env = {**os.environ, "PYTHONPATH": str(REPO)}

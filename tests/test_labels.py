@@ -69,10 +69,13 @@ def test_labels_recover_known_disturbance_with_mocap_noise() -> None:
 
 def test_labels_independent_of_pre_release_offset() -> None:
     """A constant hover-thrust mismatch before the drop goes to ``offset``, not the label."""
-    trace, truth = _closed_loop_drop(noise_m=0.0)
+    trace, _truth = _closed_loop_drop(noise_m=0.0)
     lab = compute_label(trace, P_NUM, P_DEN, LabelConfig(smoothness=1e-7))
     shifted = DropTrace(
-        t_s=trace.t_s, z_m=trace.z_m, u_a2=trace.u_a2 + 0.03, t_drop_s=trace.t_drop_s,
+        t_s=trace.t_s,
+        z_m=trace.z_m,
+        u_a2=trace.u_a2 + 0.03,
+        t_drop_s=trace.t_drop_s,
         mode="thrust",
     )
     lab2 = compute_label(shifted, P_NUM, P_DEN, LabelConfig(smoothness=1e-7))
@@ -84,8 +87,11 @@ def test_labels_short_log_rejected() -> None:
     """A log that does not cover pre_s before and window_s + margin_s after is refused."""
     trace, _ = _closed_loop_drop(noise_m=0.0)
     short = DropTrace(
-        t_s=trace.t_s[:900], z_m=trace.z_m[:900], u_a2=trace.u_a2[:900],
-        t_drop_s=trace.t_drop_s, mode="thrust",
+        t_s=trace.t_s[:900],
+        z_m=trace.z_m[:900],
+        u_a2=trace.u_a2[:900],
+        t_drop_s=trace.t_drop_s,
+        mode="thrust",
     )
     with pytest.raises(ValueError, match="too short"):
         compute_label(short, P_NUM, P_DEN)

@@ -102,9 +102,11 @@ def test_inference_shipped_weights_load() -> None:
     p = Predictor.load()
     assert DEFAULT_WEIGHTS_PATH.exists()
     lo, hi = p.mass_range_kg
-    assert lo <= 0.095 <= hi and lo <= 0.145 <= hi
+    assert lo <= 0.095 <= hi
+    assert lo <= 0.145 <= hi
     assert p.predict(0.095).shape == (p.meta.n_steps,)
-    assert p.meta.n_steps == 770 and p.meta.dt_s == 0.01
+    assert p.meta.n_steps == 770
+    assert p.meta.dt_s == 0.01
 
 
 def test_inference_import_path_has_no_torch() -> None:

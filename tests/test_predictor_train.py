@@ -32,18 +32,22 @@ def _small_cfg(seed: int = 0, decimation: int = 1) -> TrainConfig:
 def test_train_small_run_reduces_rmse_and_is_reproducible() -> None:
     """A seconds-long full-batch run lowers the RMSE; the same seed gives the same weights."""
     m, y = _synthetic()
-    r1 = train_predictor(m, y, dt_s=0.01, capacity_kg=0.19, mode="thrust",
-                         config=_small_cfg(), progress=False)
+    r1 = train_predictor(
+        m, y, dt_s=0.01, capacity_kg=0.19, mode="thrust", config=_small_cfg(), progress=False
+    )
     h = r1.history
     assert len(h["train_rmse"]) == len(h["val_rmse"]) == 40
     assert h["train_rmse"][-1] < 0.5 * h["train_rmse"][0]
-    r2 = train_predictor(m, y, dt_s=0.01, capacity_kg=0.19, mode="thrust",
-                         config=_small_cfg(), progress=False)
+    r2 = train_predictor(
+        m, y, dt_s=0.01, capacity_kg=0.19, mode="thrust", config=_small_cfg(), progress=False
+    )
     assert weights_hash(r1.weights) == weights_hash(r2.weights)
-    r3 = train_predictor(m, y, dt_s=0.01, capacity_kg=0.19, mode="thrust",
-                         config=_small_cfg(seed=1), progress=False)
+    r3 = train_predictor(
+        m, y, dt_s=0.01, capacity_kg=0.19, mode="thrust", config=_small_cfg(seed=1), progress=False
+    )
     assert weights_hash(r3.weights) != weights_hash(r1.weights)
-    assert len(r1.val_idx) == 4 and len(r1.train_idx) == 16
+    assert len(r1.val_idx) == 4
+    assert len(r1.train_idx) == 16
     assert set(r1.val_idx).isdisjoint(r1.train_idx)
 
 
@@ -51,7 +55,7 @@ def test_train_split_is_seeded_80_20() -> None:
     """85 samples split 68/17, reproducibly per seed."""
     tr, va = split_indices(85, 0.2, 0)
     assert (len(tr), len(va)) == (68, 17)
-    tr2, va2 = split_indices(85, 0.2, 0)
+    _tr2, va2 = split_indices(85, 0.2, 0)
     np.testing.assert_array_equal(va, va2)
 
 
@@ -60,8 +64,15 @@ def test_train_parity_small_model_every_validation_input() -> None:
     full rate and decimated."""
     m, y = _synthetic(n_steps=95)
     for dec in (1, 10):
-        r = train_predictor(m, y, dt_s=0.01, capacity_kg=0.19, mode="thrust",
-                            config=_small_cfg(decimation=dec), progress=False)
+        r = train_predictor(
+            m,
+            y,
+            dt_s=0.01,
+            capacity_kg=0.19,
+            mode="thrust",
+            config=_small_cfg(decimation=dec),
+            progress=False,
+        )
         pred = Predictor(r.weights)
         x = np.ascontiguousarray(pred.encode(m[r.val_idx]))
         with torch.no_grad():
@@ -103,13 +114,33 @@ def test_train_cli_writes_weights_report_plot(tmp_path: Path) -> None:
     out = tmp_path / "out"
     parser = argparse.ArgumentParser()
     train_cli.add_arguments(parser)
-    args = parser.parse_args(["--dataset", str(ds), "--out", str(out), "--iterations", "5",
-                              "--hidden", "4", "--decimation", "1", "--holdout", str(ds),
-                              "--no-progress"])
+    args = parser.parse_args(
+        [
+            "--dataset",
+            str(ds),
+            "--out",
+            str(out),
+            "--iterations",
+            "5",
+            "--hidden",
+            "4",
+            "--decimation",
+            "1",
+            "--holdout",
+            str(ds),
+            "--no-progress",
+        ]
+    )
     assert train_cli.run(args) == 0
-    for name in ("predictor.npz", "predictor_state_dict.pt", "training_report.json",
-                 "training_curve.png", "dataset_manifest.json"):
+    for name in (
+        "predictor.npz",
+        "predictor_state_dict.pt",
+        "training_report.json",
+        "training_curve.png",
+        "dataset_manifest.json",
+    ):
         assert (out / name).stat().st_size > 0
     rep = json.loads((out / "training_report.json").read_text())
     assert len(rep["history"]["val_rmse"]) == 5
-    assert "holdout" in rep and len(rep["holdout"]["per_mass"]) == 20
+    assert "holdout" in rep
+    assert len(rep["holdout"]["per_mass"]) == 20

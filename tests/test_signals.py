@@ -70,4 +70,21 @@ def test_signals_out_of_range_refused(tmp_path: Path, predictor: Predictor) -> N
         src.get(lo / 2, "lifted")
     assert not list(tmp_path.glob("*.npz"))
     d_l = src.get(0.145, "lifted")
-    assert d_l.shape == (770,) and np.all(np.isfinite(d_l))
+    assert d_l.shape == (770,)
+    assert np.all(np.isfinite(d_l))
+
+
+def test_signals_precompute_cli_fills_cache(tmp_path: Path) -> None:
+    """``companion precompute`` computes every mass once, then serves them from the cache."""
+    import argparse
+
+    from companion.predictor import precompute_cli
+
+    parser = argparse.ArgumentParser()
+    precompute_cli.add_arguments(parser)
+    argv = ["--masses", "0.05:0.07:0.01,0.145", "--method", "lifted", "--cache-dir",
+            str(tmp_path), "--no-progress"]  # fmt: skip
+    assert precompute_cli.run(parser.parse_args(argv)) == 0
+    assert len(list(tmp_path.glob("thrust-lifted_*.npz"))) == 4
+    argv[1] = "0.3"
+    assert precompute_cli.run(parser.parse_args(argv)) == 2

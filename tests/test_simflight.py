@@ -18,7 +18,8 @@ def test_simflight_writes_daemon_topics(tmp_path: Path) -> None:
     for topic in ("/config", "/pose", "/setpoint", "/dob", "/telemetry", "/event", "/drop_report"):
         assert log.get(topic), topic
     kinds = [m["kind"] for _, m in log["/event"]]
-    assert "drop_command" in kinds and "release_ack" in kinds
+    assert "drop_command" in kinds
+    assert "release_ack" in kinds
     assert f.release_ack == 0
     assert not log.truncated
     dob = [m for _, m in log["/dob"]]
@@ -38,3 +39,23 @@ def test_simflight_hovers_then_drops(tmp_path: Path) -> None:
     assert post.max() - 1.0 > 0.02
     assert f.report["l2_m"] > 0
     assert any(e["kind"] == "payload_released" for e in f.vehicle_events)
+
+
+def test_simflight_dataset_build_small(tmp_path: Path) -> None:
+    """``build_dataset`` flies, logs, labels from the logs and writes a consistent manifest."""
+    import hashlib
+    import json
+
+    from companion.predictor.dataset import DatasetConfig, build_dataset, load_dataset
+
+    ds = build_dataset(DatasetConfig(n=2, workers=1, seed=5), tmp_path, progress=False)
+    assert ds.labels.shape == (2, 770)
+    np.testing.assert_allclose(ds.masses_kg, [0.02, 0.19])
+    man = json.loads((tmp_path / "manifest.json").read_text())
+    assert man["seeds"] == [5000, 5001]
+    assert man["dob"] == "standard"
+    for row in man["files"]:
+        blob = (tmp_path / "flights" / row["path"]).read_bytes()
+        assert hashlib.sha256(blob).hexdigest() == row["sha256"]
+    assert load_dataset(tmp_path).labels_sha256 == man["labels_sha256"]
+    assert np.all(ds.labels[1, 100:] > ds.labels[0, 100:])  # heavier payload, larger step

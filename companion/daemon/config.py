@@ -28,6 +28,7 @@ __all__ = [
     "AuthConfig",
     "CompanionConfig",
     "ControlConfig",
+    "DebugConfig",
     "DobMode",
     "FailsafeConfig",
     "HoverConfig",
@@ -35,6 +36,7 @@ __all__ = [
     "LogConfig",
     "PayloadConfig",
     "ReleaseConfig",
+    "StateConfig",
     "VehicleConfig",
     "ZenohConfig",
     "default_log_directory",
@@ -126,8 +128,10 @@ class HoverConfig(_Model):
     max_speed_m_s: float = Field(0.15, gt=0.0)
     #: The altitude error must have stayed within tolerance for this long.
     steady_s: float = Field(1.0, ge=0.0)
-    #: Settle time after offboard entry before takeoff reports ready.
-    settle_s: float = Field(2.0, ge=0.0)
+    #: Minimum wait after offboard entry before takeoff reports ready; takeoff then waits
+    #: until the vehicle hovers steadily (|z − z_ref| ≤ tolerance_m and |vz| ≤ max_speed_m_s
+    #: for steady_s), so this is only a floor.
+    settle_s: float = Field(0.0, ge=0.0)
     takeoff_timeout_s: float = Field(30.0, gt=0.0)
 
 
@@ -148,6 +152,12 @@ class PayloadConfig(_Model):
     release: ReleaseConfig = ReleaseConfig()
     #: Drop window recorded from the release command (paper: 7.7 s).
     window_s: float = Field(7.7, gt=1.0)
+    #: On start with no usable persisted payload state (fresh state directory, corrupt file),
+    #: a vehicle that is disarmed on the ground counts as loaded: the operator put a payload
+    #: on before starting the daemon. For the SITL and demos; off in production, where the
+    #: operator confirms with ``python -m mission payload-attached``. Never overrides a
+    #: persisted ``released`` / ``release_pending`` state, nor a vehicle in the air.
+    assume_attached_on_start: bool = False
 
 
 class FailsafeConfig(_Model):
@@ -171,6 +181,20 @@ class LogConfig(_Model):
     rotate_mb: float = Field(256.0, gt=0.0)
 
 
+class StateConfig(_Model):
+    #: Directory of the persisted payload state; ``None``: ``$STATE_DIRECTORY`` (systemd),
+    #: else ``$XDG_STATE_HOME/companion`` (``~/.local/state/companion``).
+    directory: Path | None = None
+
+
+class DebugConfig(_Model):
+    """Test hooks; all off by default and never needed in flight."""
+
+    #: Serve ``companion/<vehicle>/debug_stall`` (``{"duration_s": S}``), which blocks the
+    #: control loop for S seconds so the watchdog stall can be tested.
+    allow_stall: bool = False
+
+
 class AuthConfig(_Model):
     #: Per-vehicle token file (mode 0600, service user). ``None`` = no token check
     #: (loopback development only).
@@ -189,6 +213,8 @@ class CompanionConfig(_Model):
     failsafe: FailsafeConfig = FailsafeConfig()
     log: LogConfig = LogConfig()
     auth: AuthConfig = AuthConfig()
+    state: StateConfig = StateConfig()
+    debug: DebugConfig = DebugConfig()
 
     @property
     def mocap_key(self) -> str:
@@ -198,10 +224,20 @@ class CompanionConfig(_Model):
     def log_directory(self) -> Path:
         return self.log.directory or default_log_directory()
 
+    @property
+    def state_directory(self) -> Path:
+        from companion.daemon.state_store import default_state_directory
+
+        return self.state.directory or default_state_directory()
+
     def snapshot(self) -> dict[str, Any]:
         """JSON-ready dict of the effective config (for the ``/config`` log channel)."""
         data: dict[str, Any] = self.model_dump(mode="json")
-        data["effective"] = {"mocap_key": self.mocap_key, "log_directory": str(self.log_directory)}
+        data["effective"] = {
+            "mocap_key": self.mocap_key,
+            "log_directory": str(self.log_directory),
+            "state_directory": str(self.state_directory),
+        }
         return data
 
 

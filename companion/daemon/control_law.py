@@ -97,7 +97,9 @@ class DobRecord:
 class ControlOutput:
     setpoint: Setpoint
     dob: DobRecord
-    #: Names of the limits that fired on this sample (``dob``, ``thrust``, ``tilt``).
+    #: Names of the limits that fired on this sample: ``dob`` (DOB output magnitude/rate),
+    #: ``thrust`` (command clamped), ``tilt`` (xy hold), ``anti_windup`` (C saturated, its
+    #: altitude integrator frozen).
     limits: tuple[str, ...]
 
 
@@ -319,6 +321,8 @@ class ControlLaw:
         if self.mode == "thrust":
             thrust_c = self._baseline.step(z_m=z_m, z_ref_m=self.z_ref_m)
             u_a1 = thrust_c - self.hover_thrust
+            if self._baseline.saturated:  # C's thrust at its limit: integrator frozen
+                limits.append("anti_windup")
         else:
             u_a1 = self.z_ref_m
         self._last_u_a1 = u_a1
@@ -338,8 +342,9 @@ class ControlLaw:
             if tilt_limited:
                 limits.append("tilt")
             raw = (self.hover_thrust + u_a2) / max(0.5, math.cos(roll) * math.cos(pitch))
-            thrust = min(self.config.limits.thrust_max, max(self.config.limits.thrust_min, raw))
-            if thrust != raw:
+            lo, hi = self.config.limits.thrust_min, self.config.limits.thrust_max
+            thrust = min(hi, max(lo, raw))
+            if thrust != raw or thrust >= hi or thrust <= lo:  # clamped here or in C
                 limits.append("thrust")
             sp = Setpoint(
                 t_s,

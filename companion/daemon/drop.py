@@ -4,7 +4,9 @@ Order of the checks (the first failing one is the refusal code, nothing moves):
 
 1. another command in progress → ``busy``;
 2. mass finite and > 0 → else ``invalid_mass``; ≤ capacity → else ``mass_over_capacity``;
-3. payload not yet released → else ``already_released``;
+3. payload not yet released → else ``already_released`` (released, or a release pending from
+   before a crash); the persisted payload state (:mod:`companion.daemon.state_store`) allows a
+   drop → else ``payload_unknown`` (never confirmed attached);
 4. no failsafe active → else ``failsafe``;
 5. armed → ``not_armed``; the daemon is in control and the autopilot in offboard (GUIDED) →
    ``not_offboard``; hovering steadily within tolerance → ``not_hovering``;
@@ -12,9 +14,12 @@ Order of the checks (the first failing one is the refusal code, nothing moves):
    signal is available → else ``unsupported`` (no provider) or ``invalid_mass`` (mass out of
    the predictor's range) — never a fake signal.
 
-On acceptance (Algorithm 1): the learning signal is obtained first; the release COMMAND_LONG is
-handed to MAVSDK and, in the same event-loop step, :meth:`ControlLaw.begin_drop` starts d̂_l and
-the window; the ack is awaited while the control loop keeps running; the report is computed
+On acceptance (Algorithm 1): the learning signal is obtained first; ``release_pending`` is
+persisted (if that write fails the drop is refused ``internal`` and nothing is sent, so a
+restart can never release twice); the release COMMAND_LONG is handed to MAVSDK and, in the
+same event-loop step, :meth:`ControlLaw.begin_drop` starts d̂_l and the window; the ack is
+awaited while the control loop keeps running (``released`` is persisted on an accepted ack; on
+any other outcome the state stays ``release_pending``, never re-sent); the report is computed
 with :func:`companion.metrics.compute_drop_metrics` when the window is complete.
 """
 
@@ -30,6 +35,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.daemon.state_store import PayloadState, StateStoreError
 from companion.errors import OutOfRangeError
 from companion.metrics import compute_drop_metrics
 
@@ -70,8 +76,14 @@ def validate_drop(
         return _refuse(
             "mass_over_capacity", f"{m:g} kg exceeds the capacity {cfg.payload.capacity_kg:g} kg"
         )
-    if svc.payload_released:
+    payload = svc.payload_state.payload
+    if svc.payload_released or payload in (PayloadState.RELEASED, PayloadState.RELEASE_PENDING):
         return _refuse("already_released", "the payload has already been released")
+    if not svc.payload_state.drop_allowed:
+        return _refuse(
+            "payload_unknown",
+            f"no payload is confirmed attached ({svc.payload_state.reason or payload.value})",
+        )
     if svc.failsafe is not None:
         return _refuse("failsafe", f"failsafe active: {svc.failsafe}")
     st = svc.vehicle.state
@@ -112,10 +124,12 @@ async def _learning_signal(
 
 
 async def run_drop(
-    svc: CompanionService, mass_kg: Any, dob: str, method: str | None
+    svc: CompanionService, mass_kg: Any, dob: str | None, method: str | None
 ) -> dict[str, Any]:
-    """Validate and, if accepted, execute one drop; returns the reply dict."""
+    """Validate and, if accepted, execute one drop; returns the reply dict. ``dob`` /
+    ``method`` ``None``: the config's ``control.dob`` / ``control.method``."""
     meth = method or svc.config.control.method
+    dob = dob or svc.config.control.dob
     refusal = validate_drop(svc, mass_kg, dob, meth)
     if refusal is not None:
         return refusal
@@ -152,6 +166,11 @@ async def _release_and_record(
     cfg = svc.config
     law = svc.law
     command = svc.vehicle.release_command()
+    try:  # persisted *before* the command: a crash from here on reads back as pending
+        svc.payload_state = svc.store.record_release_pending(mass_kg=mass_kg)
+    except (StateStoreError, ValueError) as exc:
+        log.error("cannot persist release_pending (%s): release not sent", exc)
+        return _refuse("internal", f"payload state could not be persisted: {exc}")
     svc.window_done.clear()
     ack_task = asyncio.create_task(svc.vehicle.send_release(command), name="release_ack")
     t_release_s = time.monotonic()
@@ -175,7 +194,13 @@ async def _release_and_record(
     result = ack.get("result")
     svc.log_event(time.monotonic(), "release_ack", result=result, ack=ack)
     if result != 0:
+        # Stays release_pending: the payload may or may not have gone; never re-sent.
         log.error("release not acknowledged as accepted: %s", ack)
+    else:
+        try:
+            svc.payload_state = svc.store.record_released(mass_kg=mass_kg, source="vehicle")
+        except (StateStoreError, ValueError) as exc:  # pending is on disk: still no re-send
+            log.error("cannot persist released (%s); the state file says release_pending", exc)
     try:
         async with asyncio.timeout(cfg.payload.window_s + 3.0):
             while not law.drop_window_done:

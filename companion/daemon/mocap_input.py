@@ -158,6 +158,11 @@ class MocapInput:
         assert self._event is not None
         self._event.set()
 
+    def wake(self) -> None:
+        """Make a pending :meth:`wait_pose` return now (with ``None`` if no pose is new)."""
+        if self._event is not None:
+            self._event.set()
+
     async def wait_pose(self, timeout_s: float | None = None) -> ReceivedPose | None:
         """The newest pose not yet taken; ``None`` if none arrives within ``timeout_s``."""
         assert self._event is not None, "use MocapInput as an async context manager"

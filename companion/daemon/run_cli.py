@@ -1,7 +1,9 @@
 """``companion run [--config FILE]``: the daemon until SIGTERM/SIGINT.
 
 On SIGTERM control goes back to the autopilot (offboard stop → hold), the flight log is
-finished and the process exits, within 2 s.
+finished and the process exits, within 2 s. Under systemd (``Type=notify``) it sends
+``READY=1`` once the control loop runs and ``STOPPING=1`` when SIGTERM arrives; the watchdog
+is fed by the control loop (``companion.daemon.watchdog``).
 """
 
 from __future__ import annotations
@@ -87,9 +89,14 @@ async def main_async(cfg: CompanionConfig, stop: asyncio.Event | None = None) ->
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop.set)
-    async with CompanionService(cfg, learning=learning_source(cfg)):
+    async with CompanionService(cfg, learning=learning_source(cfg)) as svc:
+        if not await svc.wait_running():
+            log.warning("control loop has not run within 5 s; reporting ready anyway")
+        # systemd arms the watchdog at READY=1: only once the control loop feeds it.
+        svc.notifier.ready(status=f"controlling {cfg.vehicle.name} ({cfg.control.mode})")
         print("companion ready", flush=True)
         await stop.wait()
+        svc.notifier.stopping(status="handing control back to the autopilot")
         log.info("stopping: handing control back to the autopilot")
 
 

@@ -14,10 +14,18 @@ the MAVLink link is still open, and the log is finished last):
 7. the mission API (:class:`~companion.daemon.mission_api.MissionApiServer`), with this
    service as the handler (takeoff / drop / land / status).
 
+systemd: ``READY=1`` once the control loop runs (:meth:`CompanionService.wait_running`, sent by
+``run_cli``), ``STOPPING=1`` on SIGTERM; the watchdog is fed once per control-loop iteration
+(a pose or a stale-mocap timeout), so a stalled loop stops the ``WATCHDOG=1`` pings.
+
+Payload state (:mod:`companion.daemon.state_store`, ``$STATE_DIRECTORY``): loaded on start and
+reconciled with the vehicle, see :meth:`CompanionService._reconcile_payload`.
+
 Failsafes: more than ``failsafe.stale_mocap_timeout_s`` without a pose → no setpoint is computed
 from stale data, offboard stop → hold (or land), logged and reported in ``status``. Lost link →
 commanding stops; after the reconnect offboard is resumed only if
-``failsafe.resume_offboard_after_reconnect``.
+``failsafe.resume_offboard_after_reconnect``. The autopilot leaving offboard on its own (its
+offboard-loss failsafe, a pilot) → ``offboard_lost``: commanding stops, offboard stop → hold.
 """
 
 from __future__ import annotations
@@ -41,8 +49,10 @@ from companion.daemon.dob_design import design_for_mode
 from companion.daemon.drop import LearningSignalSource, run_drop
 from companion.daemon.mission_api import MissionApiServer
 from companion.daemon.mocap_input import MocapInput
+from companion.daemon.state_store import PayloadState, StateStore, StateStoreError
+from companion.daemon.state_store import VehicleState as PayloadRecord
 from companion.daemon.vehicle_link import VehicleLink, pose_to_ned
-from companion.daemon.watchdog import Watchdog
+from companion.daemon.watchdog import SystemdNotifier, Watchdog
 from companion.flightlog import FlightLogWriter
 from companion.zenoh_session import open_session
 from mission.schema import DropRequest, LandRequest, StatusRequest, TakeoffRequest
@@ -89,7 +99,16 @@ class CompanionService:
         self._z_ground = 0.0
         self._active_limits: set[str] = set()
         self._supervisor: asyncio.Task[None] | None = None
+        self._offboard_confirmed = False
         self.samples = 0
+        self.loop_iterations = 0
+        self.notifier = SystemdNotifier.from_env()
+        self.payload_state = PayloadRecord(
+            payload=PayloadState.UNKNOWN, vehicle=config.vehicle.name, reason="not loaded"
+        )
+        self._running = asyncio.Event()
+        self._stall_s = 0.0
+        self._debug_queryable: Any = None
 
     # ------------------------------------------------------------------ lifecycle
     async def __aenter__(self) -> CompanionService:
@@ -120,6 +139,8 @@ class CompanionService:
             )
         )
         self.vehicle = await st.enter_async_context(VehicleLink(config=cfg))
+        self.store = StateStore(state_dir=cfg.state_directory, vehicle=cfg.vehicle.name)
+        self._reconcile_payload()
         design = design_for_mode(
             cfg.control.mode,
             hover_thrust=self.vehicle.hover_thrust,
@@ -143,7 +164,7 @@ class CompanionService:
         self.mocap = await st.enter_async_context(
             MocapInput(session=self.session, key=cfg.mocap_key)
         )
-        self.watchdog = await st.enter_async_context(Watchdog())
+        self.watchdog = await st.enter_async_context(Watchdog(notifier=self.notifier))
         self._supervisor = asyncio.create_task(self._supervise(), name="control_supervisor")
         st.push_async_callback(self._stop_control)
         authenticator = None
@@ -161,7 +182,87 @@ class CompanionService:
                 authenticator=authenticator,
             )
         )
+        if cfg.debug.allow_stall:
+            self._declare_debug_stall()
+            st.callback(self._undeclare_debug_stall)
         log.info("companion daemon up: vehicle %s, mode %s", cfg.vehicle.name, cfg.control.mode)
+
+    async def wait_running(self, timeout_s: float = 5.0) -> bool:
+        """Wait until the control loop has run one iteration (then send ``READY=1``)."""
+        try:
+            async with asyncio.timeout(timeout_s):
+                await self._running.wait()
+        except TimeoutError:
+            return False
+        return True
+
+    # ------------------------------------------------------------------ payload state
+    def _reconcile_payload(self) -> None:
+        """The payload state on start, from the state file and the vehicle (conservative).
+
+        * ``released`` / ``release_pending`` on disk → released: never released again
+          (pending means a crash between persisting and the ack: it may have gone).
+        * ``attached`` on disk → attached, drops allowed.
+        * ``unknown`` (no file, corrupt, other vehicle) → drops refused ``payload_unknown``,
+          unless ``payload.assume_attached_on_start`` and the vehicle is disarmed on the
+          ground (the operator loaded it before starting): then recorded ``attached``.
+          MAVLink has no standard gripper-state report, so the vehicle cannot confirm more.
+        """
+        stored = self.store.load()
+        st = self.vehicle.state
+        on_ground = not st.armed and st.landed_state in ("ON_GROUND", "UNKNOWN")
+        if stored.payload is PayloadState.UNKNOWN and self.config.payload.assume_attached_on_start:
+            if on_ground:
+                try:
+                    stored = self.store.record_attached(mass_kg=None, source="config")
+                except StateStoreError as exc:
+                    log.error("cannot persist the attached payload: %s", exc)
+            else:
+                log.warning("payload state unknown and the vehicle is in the air: drops refused")
+        self.payload_state = stored
+        self.payload_released = stored.payload in (
+            PayloadState.RELEASED,
+            PayloadState.RELEASE_PENDING,
+        )
+        log.info(
+            "payload state on start: %s (%s)",
+            stored.payload.value,
+            stored.reason or stored.source,
+        )
+
+    # ------------------------------------------------------------------ debug stall
+    def _declare_debug_stall(self) -> None:
+        """``companion/<vehicle>/debug_stall`` ``{"duration_s": S}`` (``debug.allow_stall``):
+        the control loop stops (no setpoints, no watchdog feed) for S ≤ 30 s."""
+        import json
+
+        loop = asyncio.get_running_loop()
+        key = f"companion/{self.config.vehicle.name}/debug_stall"
+
+        def on_query(query: Any) -> None:
+            try:
+                body = json.loads(query.payload.to_bytes()) if query.payload is not None else {}
+                duration_s = float(body.get("duration_s", 1.0))
+                if not 0.0 < duration_s <= 30.0:
+                    raise ValueError("duration_s must be in (0, 30]")
+            except (ValueError, TypeError, AttributeError) as exc:
+                query.reply(key, json.dumps({"accepted": False, "error": str(exc)}))
+                return
+            loop.call_soon_threadsafe(self._request_stall, duration_s)
+            query.reply(key, json.dumps({"accepted": True, "duration_s": duration_s}))
+
+        self._debug_queryable = self.session.declare_queryable(key, on_query)
+        log.warning("debug.allow_stall: serving %s (test hook, not for flight)", key)
+
+    def _undeclare_debug_stall(self) -> None:
+        if self._debug_queryable is not None:
+            with contextlib.suppress(Exception):
+                self._debug_queryable.undeclare()
+            self._debug_queryable = None
+
+    def _request_stall(self, duration_s: float) -> None:
+        self._stall_s = duration_s
+        self.mocap.wake()
 
     async def __aexit__(
         self,
@@ -206,11 +307,27 @@ class CompanionService:
         vehicle, law, flog = self.vehicle, self.law, self.flightlog
         while True:
             rp = await self.mocap.wait_pose(timeout_s)
+            self.watchdog.feed()  # every iteration: liveness of the loop, not of the mocap
+            self.loop_iterations += 1
+            self._running.set()
+            if self._stall_s > 0.0:  # debug.allow_stall test hook: a stuck control loop
+                stall_s, self._stall_s = self._stall_s, 0.0
+                log.warning("debug stall: control loop stopped for %.2f s", stall_s)
+                self.log_event(time.monotonic(), "debug_stall", duration_s=stall_s)
+                await asyncio.sleep(stall_s)
+                continue
             if rp is None:
                 if self.controlling and self.failsafe is None:
                     self._trigger_failsafe("stale_mocap")
                 continue
             p, t = rp.pose, rp.t_rx_s
+            if (
+                self.controlling
+                and self._offboard_confirmed
+                and vehicle.state.flight_mode not in ("OFFBOARD", "UNKNOWN")
+                and self.failsafe is None
+            ):
+                self._trigger_failsafe("offboard_lost")
             if self.controlling and self.failsafe is None and vehicle.link_up:
                 out = law.step(p.z_m, (p.x_m, p.y_m), t)
                 self._send(out)
@@ -220,7 +337,6 @@ class CompanionService:
                 if law.drop_window_done:
                     self.window_done.set()
             vehicle.send_vision(p)
-            self.watchdog.feed()
             self.samples += 1
             flog.write(
                 "/pose",
@@ -289,14 +405,17 @@ class CompanionService:
     def _trigger_failsafe(self, reason: str) -> None:
         self.failsafe = reason
         self.controlling = False
+        self._offboard_confirmed = False
         self.hovering = False
         self.law.set_dob("none")
         age = self.mocap.age_s()
+        action = self.config.failsafe.stale_mocap_action if reason == "stale_mocap" else "hold"
         self.log_event(
             time.monotonic(),
             "failsafe",
             reason=reason,
-            action=self.config.failsafe.stale_mocap_action,
+            flight_mode=self.vehicle.state.flight_mode,
+            action=action,
             mocap_age_s=None if math.isinf(age) else age,
         )
         log.error("failsafe: %s; handing control back to the autopilot", reason)
@@ -326,18 +445,20 @@ class CompanionService:
             if not vehicle.link_up:
                 was = self.controlling
                 self.controlling = False
+                self._offboard_confirmed = False
                 self.hovering = False
                 self.failsafe = "link_lost"
                 self.log_event(t, "failsafe", reason="link_lost", was_controlling=was)
                 self._resume_after = was
                 continue
             self.log_event(t, "link_restored", reconnects=vehicle.reconnects)
+            resume = getattr(self, "_resume_after", False)
             if self.failsafe == "link_lost":
                 self.failsafe = None
-            if (
-                getattr(self, "_resume_after", False)
-                and self.config.failsafe.resume_offboard_after_reconnect
-            ):
+            if resume and not self.config.failsafe.resume_offboard_after_reconnect:
+                # Not resuming: make sure the autopilot holds and MAVSDK stops streaming.
+                self._failsafe_wakeup.set()
+            if resume and self.config.failsafe.resume_offboard_after_reconnect:
                 try:
                     await self._enter_offboard(self.law.z_ref_m)
                     self.log_event(time.monotonic(), "mode", action="offboard_resumed")
@@ -352,17 +473,41 @@ class CompanionService:
         _, _, _, _, _, yaw = pose_to_ned(p)
         self.law.set_dob("none")
         self.law.set_reference(z_ref_m=z_ref_m, x_m=p.x_m, y_m=p.y_m, yaw_deg=math.degrees(yaw))
-        self.law.engage(z_m=p.z_m, xy_m=(p.x_m, p.y_m), thrust_norm=self.vehicle.hover_thrust)
+        # Bumpless: start the altitude integrator from the thrust the autopilot is commanding
+        # right now (its ATTITUDE_TARGET), not from MPC_THR_HOVER (which ignores the payload).
+        thrust_mode = self.config.control.mode == "thrust"
+        commanded = self.vehicle.commanded_thrust() if thrust_mode else None
+        thrust0 = self.vehicle.hover_thrust if commanded is None else commanded
+        self.law.engage(z_m=p.z_m, xy_m=(p.x_m, p.y_m), thrust_norm=thrust0)
+        self._offboard_confirmed = False
+        self.log_event(time.monotonic(), "mode", action="engage", engage_thrust=thrust0)
         self.controlling = True  # setpoints stream from the next pose on
         await asyncio.sleep(0.3)  # > 2 Hz before the switch (30 setpoints at 100 Hz)
         await self.vehicle.start_offboard()
         async with asyncio.timeout(3.0):
             await _wait_until(lambda: self.vehicle.state.flight_mode == "OFFBOARD")
-        self.log_event(time.monotonic(), "mode", action="offboard", z_ref_m=z_ref_m)
+        self._offboard_confirmed = True
+        self.log_event(
+            time.monotonic(),
+            "mode",
+            action="offboard",
+            z_ref_m=z_ref_m,
+            engage_thrust=thrust0,
+            engage_thrust_source="ATTITUDE_TARGET" if commanded is not None else "hover_param",
+        )
 
     def _above(self, z_m: float) -> bool:
         lp = self.mocap.latest
         return lp is not None and lp.pose.z_m >= z_m
+
+    def _near(self, z_m: float, tol_m: float, max_speed_m_s: float) -> bool:
+        lp = self.mocap.latest
+        return (
+            lp is not None
+            and abs(lp.pose.z_m - z_m) <= tol_m
+            and abs(self._vz_f) <= max_speed_m_s
+            and self._mocap_fresh()
+        )
 
     def _mocap_fresh(self) -> bool:
         return self.mocap.age_s() <= self.config.failsafe.stale_mocap_timeout_s
@@ -386,10 +531,13 @@ class CompanionService:
                     await self.vehicle.takeoff(req.alt_m)
                     target = self._z_ground + req.alt_m - 0.1
                     await _wait_until(lambda: self._above(target) and st.landed_state == "IN_AIR")
-                    await asyncio.sleep(1.0)
+                    # The autopilot's climb has ended: at the altitude and no longer moving.
+                    z_alt = self._z_ground + req.alt_m
+                    await _wait_until(lambda: self._near(z_alt, h.tolerance_m, h.max_speed_m_s))
                 self.failsafe = None
                 await self._enter_offboard(self._z_ground + req.alt_m)
-                await asyncio.sleep(h.settle_s)
+                if h.settle_s > 0.0:
+                    await asyncio.sleep(h.settle_s)
                 await _wait_until(lambda: self.hovering)
         except TimeoutError:
             return {**_refuse("aborted", "takeoff did not settle in time"), "accepted": True}
@@ -439,6 +587,7 @@ class CompanionService:
             "alt_m": None if lp is None else lp.pose.z_m - self._z_ground,
             "hovering": self.hovering,
             "payload_released": self.payload_released,
+            "payload_state": self.payload_state.payload.value,
             "failsafe": self.failsafe,
             "log": str(self.log_path) if self.log_path else None,
             "controlling": self.controlling,
@@ -455,4 +604,11 @@ class CompanionService:
             "setpoints_sent": self.vehicle.setpoints_sent,
             "vision_sent": self.vehicle.vision_sent,
             "torch_loaded": "torch" in sys.modules,
+            "loop_iterations": self.loop_iterations,
+            "watchdog": {
+                "enabled": self.watchdog.enabled,
+                "pings_sent": self.watchdog.pings_sent,
+                "pings_withheld": self.watchdog.pings_withheld,
+            },
+            "autopilot_thrust": self.vehicle.autopilot_thrust,
         }

@@ -15,6 +15,13 @@ Payload release goes through ``mavlink_direct.send_command`` with a raw COMMAND_
 (DO_GRIPPER, DO_SET_ACTUATOR or DO_SET_SERVO), never the Gripper plugin (4.1 mishandles the
 IN_PROGRESS ack).
 
+Bumpless offboard entry: PX4 (and the SITL) stream ATTITUDE_TARGET with the collective thrust
+the autopilot is commanding. :attr:`VehicleLink.autopilot_thrust` follows it (through a
+``mavlink_direct`` subscription by message name), so the daemon can start its altitude
+integrator from the thrust that actually holds the vehicle rather than from MPC_THR_HOVER
+(which is off by the payload's share). :meth:`VehicleLink.commanded_thrust` returns it while it
+is fresh.
+
 Lost link: MAVSDK reports a system disconnected after 3 s without heartbeats. The link monitor
 then clears :attr:`VehicleLink.link_up` (the daemon stops commanding) and re-adds the
 connection with capped, jittered exponential backoff until the system is back; the daemon
@@ -130,6 +137,9 @@ class VehicleLink:
         self.setpoints_sent = 0
         self.setpoints_skipped = 0
         self.vision_sent = 0
+        #: Collective thrust (0..1) of the autopilot's last ATTITUDE_TARGET and when it came.
+        self.autopilot_thrust: float | None = None
+        self.autopilot_thrust_t_s = -math.inf
         self.link_changed = asyncio.Event()
         self._mavsdk: Mavsdk | None = None
         self._handle: Any = None
@@ -256,6 +266,7 @@ class VehicleLink:
             tg.create_task(self._attitude_loop(), name="attitude_loop")
             tg.create_task(self._position_loop(), name="position_loop")
             tg.create_task(self._link_loop(), name="link_loop")
+            tg.create_task(self._attitude_target_loop(), name="attitude_target_loop")
 
     async def _armed_loop(self) -> None:
         async for armed in self.telemetry.subscribe_armed():
@@ -282,6 +293,23 @@ class VehicleLink:
             s.t_s = time.monotonic()
             s.x_ned_m, s.y_ned_m = pv.position.north_m, pv.position.east_m
             s.z_ned_m, s.vz_ned_m_s = pv.position.down_m, pv.velocity.down_m_s
+
+    async def _attitude_target_loop(self) -> None:
+        async for msg in self.direct.subscribe_message("ATTITUDE_TARGET"):
+            try:
+                thrust = float(json.loads(msg.fields_json)["thrust"])
+            except (ValueError, KeyError, TypeError):
+                continue
+            if math.isfinite(thrust) and 0.0 <= thrust <= 1.0:
+                self.autopilot_thrust = thrust
+                self.autopilot_thrust_t_s = time.monotonic()
+
+    def commanded_thrust(self, max_age_s: float = 0.5) -> float | None:
+        """The autopilot's commanded collective thrust (0..1) if reported within
+        ``max_age_s`` seconds, else ``None``."""
+        if time.monotonic() - self.autopilot_thrust_t_s > max_age_s:
+            return None
+        return self.autopilot_thrust
 
     async def _link_loop(self) -> None:
         assert self._system is not None

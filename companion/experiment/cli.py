@@ -11,6 +11,7 @@ their inputs are unchanged.
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 import time
 from pathlib import Path
@@ -48,8 +49,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--mode", choices=("thrust", "position"), default="thrust", help="DOB channel")
     a("--autopilot", choices=("px4", "ardupilot"), default="px4", help="full stack only")
     a("--seed", type=int, default=0, help="seed of every random choice")
-    a("--stack", choices=("full", "sim"), default="full", help="step 6 through the product "
-      "(full) or in-process (sim)")
+    a(
+        "--stack",
+        choices=("full", "sim"),
+        default="full",
+        help="step 6 through the product (full) or in-process (sim)",
+    )
     a("--trials", type=int, default=0, help="Monte-Carlo trials (with --stack sim)")
     a("--methods", type=_methods, default=list(_METHODS), help="learning-filter methods")
     a("--default-method", choices=_METHODS, default="lifted", help="the headline method")
@@ -72,14 +77,26 @@ def run(args: argparse.Namespace) -> int:
     if args.default_method not in args.methods:
         args.methods = [*args.methods, args.default_method]
     cfg = ExperimentConfig(
-        out_dir=args.out, json_path=args.json, masses=args.masses, plant_path=args.plant,
-        mode=args.mode, autopilot=args.autopilot, seed=args.seed, stack=args.stack,
-        trials=args.trials, methods=args.methods, default_method=args.default_method,
-        n_dataset=args.dataset_size, train_iterations=args.iterations,
+        out_dir=args.out,
+        json_path=args.json,
+        masses=args.masses,
+        plant_path=args.plant,
+        mode=args.mode,
+        autopilot=args.autopilot,
+        seed=args.seed,
+        stack=args.stack,
+        trials=args.trials,
+        methods=args.methods,
+        default_method=args.default_method,
+        n_dataset=args.dataset_size,
+        train_iterations=args.iterations,
         excitation=ExcitationConfig(signal=args.excitation, seed=args.seed),
-        parallel_flights=args.parallel, figures=not args.no_figures,
+        parallel_flights=args.parallel,
+        figures=not args.no_figures,
         progress=not args.no_progress,
-    )  # fmt: skip
+    )
+    if not getattr(args, "verbose", False):  # per-file "log opened" lines drown the progress
+        logging.getLogger("companion.flightlog").setLevel(logging.WARNING)
     t0 = time.monotonic()
 
     def say(msg: str) -> None:
@@ -97,7 +114,9 @@ def run(args: argparse.Namespace) -> int:
         mc = report["montecarlo"]
         print(f"Monte Carlo, {mc['trials']} trials ({mc['method']}):")
         for key, st in mc["summary"].items():
-            print(f"  {key:<36} median {st['median']:.3f}  p10 {st['p10']:.3f}  "
-                  f"p90 {st['p90']:.3f}  min {st['min']:.3f}  max {st['max']:.3f}")
+            print(
+                f"  {key:<36} median {st['median']:.3f}  p10 {st['p10']:.3f}  "
+                f"p90 {st['p90']:.3f}  min {st['min']:.3f}  max {st['max']:.3f}"
+            )
     print(f"report: {args.out / 'report.json'}")
     return 0

@@ -70,9 +70,17 @@ _PX4_OFFBOARD = 6
 
 #: Candidate ARX orders (na, nb, nk).
 DEFAULT_ORDERS: tuple[tuple[int, int, int], ...] = (
-    (1, 1, 1), (1, 2, 1), (2, 1, 1), (2, 2, 1), (2, 2, 2), (2, 3, 1), (2, 3, 2),
-    (3, 2, 1), (3, 3, 1), (3, 3, 2),
-)  # fmt: skip
+    (1, 1, 1),
+    (1, 2, 1),
+    (2, 1, 1),
+    (2, 2, 1),
+    (2, 2, 2),
+    (2, 3, 1),
+    (2, 3, 2),
+    (3, 2, 1),
+    (3, 3, 1),
+    (3, 3, 2),
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -109,9 +117,15 @@ class ExcitationRecord:
 
     def to_npz(self) -> dict[str, Any]:
         """Arrays for ``numpy.savez``."""
-        return {"mode": np.array(self.mode), "dt_s": np.array(self.dt_s),
-                "hover_thrust": np.array(self.hover_thrust), "u": self.u, "z_m": self.z_m,
-                "r": self.r, "u_a1": self.u_a1}  # fmt: skip
+        return {
+            "mode": np.array(self.mode),
+            "dt_s": np.array(self.dt_s),
+            "hover_thrust": np.array(self.hover_thrust),
+            "u": self.u,
+            "z_m": self.z_m,
+            "r": self.r,
+            "u_a1": self.u_a1,
+        }
 
     @classmethod
     def from_npz(cls, data: Any) -> ExcitationRecord:
@@ -120,11 +134,14 @@ class ExcitationRecord:
         if mode not in ("thrust", "position"):
             raise ValueError(f"bad mode {mode!r} in excitation record")
         return cls(
-            mode="thrust" if mode == "thrust" else "position", dt_s=float(data["dt_s"]),
-            hover_thrust=float(data["hover_thrust"]), u=np.asarray(data["u"], dtype=float),
-            z_m=np.asarray(data["z_m"], dtype=float), r=np.asarray(data["r"], dtype=float),
+            mode="thrust" if mode == "thrust" else "position",
+            dt_s=float(data["dt_s"]),
+            hover_thrust=float(data["hover_thrust"]),
+            u=np.asarray(data["u"], dtype=float),
+            z_m=np.asarray(data["z_m"], dtype=float),
+            r=np.asarray(data["r"], dtype=float),
             u_a1=np.asarray(data["u_a1"], dtype=float),
-        )  # fmt: skip
+        )
 
 
 @dataclass(slots=True)
@@ -142,11 +159,14 @@ class Identification:
     def to_json(self) -> dict[str, Any]:
         """JSON-ready summary (the report's ``design.identification``)."""
         return {
-            "P_hat": self.p_hat.to_json(), "order": {"na": self.order[0], "nb": self.order[1],
-            "nk": self.order[2]}, "holdout_vaf_percent": self.vaf_percent,
-            "candidates_vaf_percent": dict(self.holdout_vaf), "mode": self.mode,
-            "sample_time_s": self.dt_s, "notes": list(self.notes),
-        }  # fmt: skip
+            "P_hat": self.p_hat.to_json(),
+            "order": {"na": self.order[0], "nb": self.order[1], "nk": self.order[2]},
+            "holdout_vaf_percent": self.vaf_percent,
+            "candidates_vaf_percent": dict(self.holdout_vaf),
+            "mode": self.mode,
+            "sample_time_s": self.dt_s,
+            "notes": list(self.notes),
+        }
 
 
 def excitation_signal(cfg: ExcitationConfig, mode: Mode, dt_s: float) -> FloatArray:
@@ -155,8 +175,10 @@ def excitation_signal(cfg: ExcitationConfig, mode: Mode, dt_s: float) -> FloatAr
     amp = cfg.amplitude if cfg.amplitude is not None else (0.03 if mode == "thrust" else 0.05)
     if cfg.signal == "chirp":
         t = np.arange(n) * dt_s
-        return np.asarray(amp * signal.chirp(t, cfg.chirp_f0_hz, t[-1], cfg.chirp_f1_hz,
-                                             method="logarithmic"), dtype=float)  # fmt: skip
+        return np.asarray(
+            amp * signal.chirp(t, cfg.chirp_f0_hz, t[-1], cfg.chirp_f1_hz, method="logarithmic"),
+            dtype=float,
+        )
     rng = np.random.default_rng(cfg.seed)
     out = np.empty(n)
     k = 0
@@ -169,13 +191,18 @@ def excitation_signal(cfg: ExcitationConfig, mode: Mode, dt_s: float) -> FloatAr
 
 def _send(v: SimVehicle, sp: Setpoint) -> None:
     if sp.mode == "thrust":
-        q = quat_from_euler(math.radians(sp.roll_deg), math.radians(sp.pitch_deg),
-                            math.radians(sp.yaw_deg))  # fmt: skip
+        q = quat_from_euler(
+            math.radians(sp.roll_deg), math.radians(sp.pitch_deg), math.radians(sp.yaw_deg)
+        )
         v.set_attitude_target(q_wxyz=q, thrust_norm=sp.thrust_norm)
     else:
-        v.set_position_target_local_ned(x_m=sp.x_ned_m, y_m=sp.y_ned_m, z_m=sp.z_ned_m,
-                                        yaw_rad=math.radians(sp.yaw_deg),
-                                        type_mask=0b0000_1111_1111_1000)  # fmt: skip
+        v.set_position_target_local_ned(
+            x_m=sp.x_ned_m,
+            y_m=sp.y_ned_m,
+            z_m=sp.z_ned_m,
+            yaw_rad=math.radians(sp.yaw_deg),
+            type_mask=0b0000_1111_1111_1000,
+        )
 
 
 def fly_excitation(
@@ -190,8 +217,9 @@ def fly_excitation(
     cfg = config or ExcitationConfig()
     wall0 = time.monotonic()
     comp = companion or CompanionConfig()
-    comp = comp.model_copy(update={"control": comp.control.model_copy(
-        update={"mode": mode, "dob": "none"})})  # fmt: skip
+    comp = comp.model_copy(
+        update={"control": comp.control.model_copy(update={"mode": mode, "dob": "none"})}
+    )
     v = SimVehicle(plant, autopilot="px4")
     hover = float(v.params.get("MPC_THR_HOVER"))
     dt = comp.control.sample_time_s
@@ -200,8 +228,10 @@ def fly_excitation(
     if v.handle_command_long(mav.MAV_CMD_COMPONENT_ARM_DISARM, [1, 0, 0, 0, 0, 0, 0]) != 0:
         raise RuntimeError("SITL refused to arm")
     nan = math.nan
-    if v.handle_command_long(mav.MAV_CMD_NAV_TAKEOFF,
-                             [nan, 0, 0, nan, nan, nan, cfg.hover_alt_m]) != 0:  # fmt: skip
+    if (
+        v.handle_command_long(mav.MAV_CMD_NAV_TAKEOFF, [nan, 0, 0, nan, nan, nan, cfg.hover_alt_m])
+        != 0
+    ):
         raise RuntimeError("SITL refused the take-off")
     rows: list[tuple[float, float, float, float]] = []
     controlling, offboard_at, excite_at = False, math.inf, math.inf
@@ -234,26 +264,43 @@ def fly_excitation(
             v.receive_vision_pose(x_ned_m=p.x_m, y_ned_m=-p.y_m, z_ned_m=-p.z_m)
         if t >= offboard_at:
             offboard_at = math.inf
-            if v.handle_command_long(mav.MAV_CMD_DO_SET_MODE,
-                                     [1, _PX4_OFFBOARD, 0, 0, 0, 0, 0]) != 0:  # fmt: skip
+            if (
+                v.handle_command_long(mav.MAV_CMD_DO_SET_MODE, [1, _PX4_OFFBOARD, 0, 0, 0, 0, 0])
+                != 0
+            ):
                 raise RuntimeError("SITL refused offboard")
             excite_at = t + cfg.lead_s
     a = np.asarray(rows, dtype=float)
-    rec = ExcitationRecord(mode=mode, dt_s=dt, hover_thrust=hover, u=a[:, 0], z_m=a[:, 1],
-                           r=a[:, 2], u_a1=a[:, 3], wall_time_s=time.monotonic() - wall0)
-    _LOG.info("excitation flight (%s, %s, %.0f s) in %.2f s wall", mode, cfg.signal,
-              cfg.duration_s, rec.wall_time_s)  # fmt: skip
+    rec = ExcitationRecord(
+        mode=mode,
+        dt_s=dt,
+        hover_thrust=hover,
+        u=a[:, 0],
+        z_m=a[:, 1],
+        r=a[:, 2],
+        u_a1=a[:, 3],
+        wall_time_s=time.monotonic() - wall0,
+    )
+    _LOG.info(
+        "excitation flight (%s, %s, %.0f s) in %.2f s wall",
+        mode,
+        cfg.signal,
+        cfg.duration_s,
+        rec.wall_time_s,
+    )
     return rec
 
 
-def baseline_lti(mode: Mode, hover_thrust: float, dt_s: float,
-                 companion: CompanionConfig | None = None) -> DiscreteTF | None:  # fmt: skip
+def baseline_lti(
+    mode: Mode, hover_thrust: float, dt_s: float, companion: CompanionConfig | None = None
+) -> DiscreteTF | None:
     """C of the design: the daemon's altitude controller (thrust) or ``None`` (position)."""
     if mode == "position":
         return None
     lim = (companion or CompanionConfig()).limits
-    gains = AltitudeGains(MPC_THR_HOVER=hover_thrust, MPC_THR_MIN=lim.thrust_min,
-                          MPC_THR_MAX=lim.thrust_max)  # fmt: skip
+    gains = AltitudeGains(
+        MPC_THR_HOVER=hover_thrust, MPC_THR_MIN=lim.thrust_min, MPC_THR_MAX=lim.thrust_max
+    )
     return AltitudeController(gains, dt_s=dt_s).lti()
 
 
@@ -283,8 +330,14 @@ def _mirror_stable(a: FloatArray) -> FloatArray:
     return np.asarray(out, dtype=float)
 
 
-def _fit_sm(u: FloatArray, z: FloatArray, order: tuple[int, int, int], prefilter_hz: float,
-            iterations: int, dt_s: float) -> ArxModel:  # fmt: skip
+def _fit_sm(
+    u: FloatArray,
+    z: FloatArray,
+    order: tuple[int, int, int],
+    prefilter_hz: float,
+    iterations: int,
+    dt_s: float,
+) -> ArxModel:
     bf, af = signal.butter(2, prefilter_hz * 2.0 * dt_s)
     na, nb, nk = order
     m = fit_arx(signal.lfilter(bf, af, u), signal.lfilter(bf, af, z), na, nb, nk)
@@ -339,11 +392,13 @@ def identify(
     if not scores:
         raise RuntimeError("no ARX candidate could be fitted")
     top = max(scores.values())
+
     def size(o: tuple[int, int, int]) -> int:
         return int(tfs[o].den.size - 1 + np.flatnonzero(tfs[o].num).size)
 
-    best = min((o for o, s in scores.items() if s >= top - vaf_tolerance),
-               key=lambda o: (size(o), o))  # fmt: skip
+    best = min(
+        (o for o, s in scores.items() if s >= top - vaf_tolerance), key=lambda o: (size(o), o)
+    )
     tf = tfs[best]
     num, den = np.asarray(tf.num, dtype=float), np.asarray(tf.den, dtype=float)
     width = max(num.size, den.size)
@@ -359,6 +414,11 @@ def identify(
     ]
     _LOG.info("identified P̂ order (na, nb, nk) = %s, held-out VAF %.2f %%", best, scores[best])
     return Identification(
-        p_hat=p_hat, order=best, holdout_vaf={f"{o[0]},{o[1]},{o[2]}": s for o, s in
-        scores.items()}, vaf_percent=scores[best], mode=rec.mode, dt_s=rec.dt_s, notes=notes,
-    )  # fmt: skip
+        p_hat=p_hat,
+        order=best,
+        holdout_vaf={f"{o[0]},{o[1]},{o[2]}": s for o, s in scores.items()},
+        vaf_percent=scores[best],
+        mode=rec.mode,
+        dt_s=rec.dt_s,
+        notes=notes,
+    )

@@ -34,7 +34,6 @@ from companion.daemon.dob_design import TfCoeffs
 from companion.experiment.artefacts import ArtefactStore, StepDir, file_sha256
 from companion.experiment.identify import (
     ExcitationConfig,
-    ExcitationRecord,
     fly_excitation,
     identify,
 )
@@ -98,17 +97,22 @@ class _Steps:
         self.times: list[dict[str, Any]] = []
         self.log = log
 
-    def run(self, name: str, inputs: dict[str, Any],
-            work: Callable[[StepDir], dict[str, Any]]) -> StepDir:  # fmt: skip
+    def run(
+        self, name: str, inputs: dict[str, Any], work: Callable[[StepDir], dict[str, Any]]
+    ) -> StepDir:
         t0 = time.monotonic()
         step = self.store.step(name, {"pipeline_version": PIPELINE_VERSION, **inputs})
         reused = step.reusable
-        self.log(f"[{len(self.times) + 1}] {name}: " + ("reusing artefacts" if reused else "running"))
+        self.log(
+            f"[{len(self.times) + 1}] {name}: " + ("reusing artefacts" if reused else "running")
+        )
         if not reused:
             step.commit(work(step))
         dt = time.monotonic() - t0
         self.times.append({"step": name, "time_s": round(dt, 3), "reused": reused})
-        self.log(f"[{len(self.times)}] {name}: done in {dt:.1f} s" + (" (reused)" if reused else ""))
+        self.log(
+            f"[{len(self.times)}] {name}: done in {dt:.1f} s" + (" (reused)" if reused else "")
+        )
         return step
 
 
@@ -133,47 +137,101 @@ def run_experiment(
     def do_identify(step: StepDir) -> dict[str, Any]:
         rec = fly_excitation(ident_plant, mode=cfg.mode, companion=comp, config=cfg.excitation)
         np.savez(step.path / "excitation.npz", **rec.to_npz())
-        return {"identification": identify(rec, companion=comp).to_json(),
-                "hover_thrust": rec.hover_thrust}  # fmt: skip
+        return {
+            "identification": identify(rec, companion=comp).to_json(),
+            "hover_thrust": rec.hover_thrust,
+        }
 
-    s1 = steps.run("identify", {"plant": ident_plant, "mode": cfg.mode,
-                                "excitation": asdict(cfg.excitation)}, do_identify)  # fmt: skip
+    s1 = steps.run(
+        "identify",
+        {"plant": ident_plant, "mode": cfg.mode, "excitation": asdict(cfg.excitation)},
+        do_identify,
+    )
     ident = s1.result["identification"]
     hover = float(s1.result["hover_thrust"])
     p_hat = TfCoeffs.of(ident["P_hat"]["num"], ident["P_hat"]["den"])
 
     # 2. design
-    s2 = steps.run("design", {"identify": s1.key, "methods": cfg.methods, "mode": cfg.mode,
-                              "control": comp.control, "limits": comp.limits},
-                   lambda st: design_step(p_hat, mode=cfg.mode, hover_thrust=hover,
-                                          methods=cfg.methods, companion=comp,
-                                          out_dir=st.path))  # fmt: skip
+    s2 = steps.run(
+        "design",
+        {
+            "identify": s1.key,
+            "methods": cfg.methods,
+            "mode": cfg.mode,
+            "control": comp.control,
+            "limits": comp.limits,
+        },
+        lambda st: design_step(
+            p_hat,
+            mode=cfg.mode,
+            hover_thrust=hover,
+            methods=cfg.methods,
+            companion=comp,
+            out_dir=st.path,
+        ),
+    )
     design = load_design(s2.path / "design.json", cfg.mode)
 
     # 3. dataset
     lo, hi = cfg.dataset_mass_range_kg
-    s3 = steps.run("dataset", {"design": s2.key, "plant": plant, "n": cfg.n_dataset,
-                               "range": [lo, hi], "seed": cfg.seed},
-                   lambda st: dataset_step(design, plant, n=cfg.n_dataset, mass_min_kg=lo,
-                                           mass_max_kg=hi, seed=cfg.seed, out_dir=st.path,
-                                           workers=cfg.workers, progress=cfg.progress))  # fmt: skip
+    s3 = steps.run(
+        "dataset",
+        {"design": s2.key, "plant": plant, "n": cfg.n_dataset, "range": [lo, hi], "seed": cfg.seed},
+        lambda st: dataset_step(
+            design,
+            plant,
+            n=cfg.n_dataset,
+            mass_min_kg=lo,
+            mass_max_kg=hi,
+            seed=cfg.seed,
+            out_dir=st.path,
+            workers=cfg.workers,
+            progress=cfg.progress,
+        ),
+    )
 
     # 4. training (torch only here)
-    s4 = steps.run("train", {"dataset": s3.key, "iterations": cfg.train_iterations,
-                             "seed": cfg.seed, "decimation": cfg.train_decimation},
-                   lambda st: train_step(s3.path, st.path, iterations=cfg.train_iterations,
-                                         seed=cfg.seed, decimation=cfg.train_decimation,
-                                         progress=cfg.progress))  # fmt: skip
+    s4 = steps.run(
+        "train",
+        {
+            "dataset": s3.key,
+            "iterations": cfg.train_iterations,
+            "seed": cfg.seed,
+            "decimation": cfg.train_decimation,
+        },
+        lambda st: train_step(
+            s3.path,
+            st.path,
+            iterations=cfg.train_iterations,
+            seed=cfg.seed,
+            decimation=cfg.train_decimation,
+            progress=cfg.progress,
+        ),
+    )
     weights = s4.path / "predictor.npz"
 
     # 5. learning signals
     hybrid_methods = list(cfg.methods)
-    s5 = steps.run("signals", {"design": s2.key, "train": s4.key, "masses": cfg.masses,
-                               "methods": hybrid_methods, "weights": file_sha256(weights)},
-                   lambda st: signals_step(design, hover_thrust=hover, companion=comp,
-                                           weights=weights, filters=s2.path /
-                                           "learning_filters.npz", masses=cfg.masses,
-                                           methods=hybrid_methods, out_dir=st.path))  # fmt: skip
+    s5 = steps.run(
+        "signals",
+        {
+            "design": s2.key,
+            "train": s4.key,
+            "masses": cfg.masses,
+            "methods": hybrid_methods,
+            "weights": file_sha256(weights),
+        },
+        lambda st: signals_step(
+            design,
+            hover_thrust=hover,
+            companion=comp,
+            weights=weights,
+            filters=s2.path / "learning_filters.npz",
+            masses=cfg.masses,
+            methods=hybrid_methods,
+            out_dir=st.path,
+        ),
+    )
     with np.load(s5.path / "signals.npz") as data:
         signals = {k: np.asarray(data[k], dtype=float) for k in data.files}
 
@@ -187,16 +245,35 @@ def run_experiment(
     say(f"[6] flights: {len(cases)} drops on the {cfg.stack} stack")
     results: list[CaseResult]
     if cfg.stack == "sim":
-        results = fly_cases_sim(cases, design=design, signals=signals, plant=plant, seeds=seeds,
-                                log_dir=log_dir, companion=comp, progress=cfg.progress)  # fmt: skip
+        results = fly_cases_sim(
+            cases,
+            design=design,
+            signals=signals,
+            plant=plant,
+            seeds=seeds,
+            log_dir=log_dir,
+            companion=comp,
+            progress=cfg.progress,
+        )
     else:
         from companion.experiment.fullstack import FullStackOptions, fly_cases_full
 
-        results = fly_cases_full(cases, FullStackOptions(
-            design_file=s2.path / "design.json", plant=plant, seeds=seeds, mode=cfg.mode,
-            autopilot=cfg.autopilot, weights=weights, work_dir=out / "fullstack",
-            log_dir=log_dir, parallel=cfg.parallel_flights, signals=signals,
-        ), say=say)  # fmt: skip
+        results = fly_cases_full(
+            cases,
+            FullStackOptions(
+                design_file=s2.path / "design.json",
+                plant=plant,
+                seeds=seeds,
+                mode=cfg.mode,
+                autopilot=cfg.autopilot,
+                weights=weights,
+                work_dir=out / "fullstack",
+                log_dir=log_dir,
+                parallel=cfg.parallel_flights,
+                signals=signals,
+            ),
+            say=say,
+        )
     dt6 = time.monotonic() - t6
     steps.times.append({"step": f"flights_{cfg.stack}", "time_s": round(dt6, 3), "reused": False})
     say(f"[6] flights: done in {dt6:.1f} s")
@@ -221,35 +298,69 @@ def run_experiment(
         "ratios": ratios(case_json, cfg.default_method),
         "checks": _checks(case_json, cfg.default_method),
         "comparison_note": COMPARE_NOTE,
+        "notes": _notes(cfg),
         "steps": steps.times,
         "total_time_s": round(time.monotonic() - t_start, 3),
         "case_seeds": {f"{m:.4f}": s for m, s in seeds.items()},
     }
-    report["predictor"]["heldout_relative_error"] = _heldout_error(results, signals, design,
-                                                                   cfg.default_method)  # fmt: skip
+    report["predictor"]["heldout_relative_error"] = _heldout_error(
+        results, signals, design, cfg.default_method
+    )
     if cfg.trials > 0:
         from companion.experiment.montecarlo import run_trials
 
         t7 = time.monotonic()
-        report["montecarlo"] = run_trials(cfg.trials, design=design, signals=signals,
-                                          plant=plant, masses=cfg.masses,
-                                          method=cfg.default_method, seed=cfg.seed,
-                                          companion=comp, progress=cfg.progress)  # fmt: skip
-        steps.times.append({"step": "montecarlo", "time_s": round(time.monotonic() - t7, 3),
-                            "reused": False})  # fmt: skip
+        report["montecarlo"] = run_trials(
+            cfg.trials,
+            design=design,
+            signals=signals,
+            plant=plant,
+            masses=cfg.masses,
+            method=cfg.default_method,
+            seed=cfg.seed,
+            companion=comp,
+            progress=cfg.progress,
+        )
+        steps.times.append(
+            {"step": "montecarlo", "time_s": round(time.monotonic() - t7, 3), "reused": False}
+        )
     if cfg.figures:
         from companion.experiment.figures import write_figures
 
         t8 = time.monotonic()
-        report["figures"] = write_figures(out / "figures", report=report, results=results,
-                                          signals=signals, design_dir=s2.path,
-                                          train_dir=s4.path, design=design, hover=hover,
-                                          companion=comp)  # fmt: skip
-        steps.times.append({"step": "figures", "time_s": round(time.monotonic() - t8, 3),
-                            "reused": False})  # fmt: skip
+        report["figures"] = write_figures(
+            out / "figures",
+            report=report,
+            results=results,
+            signals=signals,
+            design_dir=s2.path,
+            train_dir=s4.path,
+            design=design,
+            hover=hover,
+            companion=comp,
+        )
+        steps.times.append(
+            {"step": "figures", "time_s": round(time.monotonic() - t8, 3), "reused": False}
+        )
     report["total_time_s"] = round(time.monotonic() - t_start, 3)
     _write_outputs(report, out, cfg.json_path)
     return report
+
+
+def _notes(cfg: ExperimentConfig) -> list[str]:
+    if cfg.stack == "full":
+        return [
+            "full stack: the daemon's learning-signal provider loads the predictor "
+            "weights shipped in the package (companion/predictor/weights/predictor.npz; the "
+            "daemon config has no weights key), with this run's design file — not step 4's "
+            "predictor, which the sim stack uses"
+        ]
+    return [
+        "sim stack: companion.simflight.fly_drop runs the standard DOB through the hover "
+        "and switches it to hybrid at the release, where ControlLaw.set_dob resets the "
+        "observer state (a thrust step of the absorbed offset d̂_a); the hybrid numbers "
+        "include that transient"
+    ]
 
 
 def _checks(cases: list[dict[str, Any]], default_method: str) -> dict[str, Any]:
@@ -263,7 +374,8 @@ def _checks(cases: list[dict[str, Any]], default_method: str) -> dict[str, Any]:
             continue
         out[f"{m:.3f}"] = {
             "hybrid_lt_standard_lt_none_l2": hyb["l2_m"] < std["l2_m"] < none["l2_m"],
-            "hybrid_lt_standard_lt_none_max_dev": hyb["max_dev_m"] < std["max_dev_m"]
+            "hybrid_lt_standard_lt_none_max_dev": hyb["max_dev_m"]
+            < std["max_dev_m"]
             < none["max_dev_m"],
             "hybrid_over_standard_l2_le_0_5": hyb["l2_m"] / std["l2_m"] <= 0.5,
             "hybrid_over_standard_l2_le_0_25": hyb["l2_m"] / std["l2_m"] <= 0.25,
@@ -271,8 +383,9 @@ def _checks(cases: list[dict[str, Any]], default_method: str) -> dict[str, Any]:
     return out
 
 
-def _heldout_error(results: list[CaseResult], signals: dict[str, Any], design: Any,
-                   method: str) -> dict[str, float]:  # fmt: skip
+def _heldout_error(
+    results: list[CaseResult], signals: dict[str, Any], design: Any, method: str
+) -> dict[str, float]:
     """‖d_p − label‖₂/‖label‖₂ with the label computed from each standard-DOB flight of
     step 6 (masses never flown in the dataset, other seeds): the predictor's held-out error."""
     from companion.predictor.labels import DropTrace, LabelConfig, compute_label
@@ -287,9 +400,14 @@ def _heldout_error(results: list[CaseResult], signals: dict[str, Any], design: A
             continue
         cfg = LabelConfig(margin_s=0.0, window_s=min(7.7, float(tr["t_s"][-1]) - 0.01))
         try:
-            lab = compute_label(DropTrace(t_s=tr["t_s"], z_m=tr["z_m"], u_a2=tr["u_a2"],
-                                          t_drop_s=0.0, mode=design.mode),
-                                list(design.p_hat.num), list(design.p_hat.den), cfg)  # fmt: skip
+            lab = compute_label(
+                DropTrace(
+                    t_s=tr["t_s"], z_m=tr["z_m"], u_a2=tr["u_a2"], t_drop_s=0.0, mode=design.mode
+                ),
+                list(design.p_hat.num),
+                list(design.p_hat.den),
+                cfg,
+            )
         except ValueError as exc:
             _LOG.warning("held-out label for %.3f kg failed: %s", r.case.mass_kg, exc)
             continue

@@ -56,9 +56,16 @@ class CaseResult:
 
     def to_json(self) -> dict[str, Any]:
         """The report's ``cases`` entry."""
-        return {"mass_kg": self.case.mass_kg, "dob": self.case.dob, "method": self.case.method,
-                "l2_m": self.l2_m, "max_dev_m": self.max_dev_m, "ss_err_m": self.ss_err_m,
-                "log": self.log, "wall_time_s": self.wall_time_s}  # fmt: skip
+        return {
+            "mass_kg": self.case.mass_kg,
+            "dob": self.case.dob,
+            "method": self.case.method,
+            "l2_m": self.l2_m,
+            "max_dev_m": self.max_dev_m,
+            "ss_err_m": self.ss_err_m,
+            "log": self.log,
+            "wall_time_s": self.wall_time_s,
+        }
 
 
 def make_cases(masses: list[float], methods: list[str]) -> list[Case]:
@@ -107,19 +114,35 @@ def fly_cases_sim(
         if case.dob == "hybrid":
             d_l = signals[f"{case.method}_{case.mass_kg:.4f}_d_l"]
         cfg = DropFlightConfig(
-            mass_kg=case.mass_kg, seed=seeds[case.mass_kg], mode=design.mode, dob=case.dob,  # type: ignore[arg-type]
-            plant=plant, design=design, d_l=d_l, method=case.method or "none",
+            mass_kg=case.mass_kg,
+            seed=seeds[case.mass_kg],
+            mode=design.mode,
+            dob=case.dob,
+            plant=plant,
+            design=design,
+            d_l=d_l,
+            method=case.method or "none",
             companion=companion,
-        )  # fmt: skip
+        )
         path = None if log_dir is None else log_dir / f"{case.name}.mcap"
         f = fly_drop(cfg, log_path=path)
         rep = f.report
-        results.append(CaseResult(
-            case=case, l2_m=float(rep["l2_m"]), max_dev_m=float(rep["max_dev_m"]),
-            ss_err_m=float(rep["ss_err_m"]), log=None if path is None else str(path),
-            trace=case_trace(f.messages.get("/dob", []), f.messages.get("/event", [])),
-            wall_time_s=f.wall_time_s,
-        ))  # fmt: skip
-        _LOG.info("%s: l2 %.4f m, max %.4f m, ss %.4f m", case.name, rep["l2_m"],
-                  rep["max_dev_m"], rep["ss_err_m"])  # fmt: skip
+        results.append(
+            CaseResult(
+                case=case,
+                l2_m=float(rep["l2_m"]),
+                max_dev_m=float(rep["max_dev_m"]),
+                ss_err_m=float(rep["ss_err_m"]),
+                log=None if path is None else str(path),
+                trace=case_trace(f.messages.get("/dob", []), f.messages.get("/event", [])),
+                wall_time_s=f.wall_time_s,
+            )
+        )
+        _LOG.info(
+            "%s: l2 %.4f m, max %.4f m, ss %.4f m",
+            case.name,
+            rep["l2_m"],
+            rep["max_dev_m"],
+            rep["ss_err_m"],
+        )
     return results

@@ -24,6 +24,7 @@ import json
 import logging
 import multiprocessing
 import os
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +43,7 @@ from companion.daemon.dob_design import (
     builtin_position_design,
     builtin_thrust_design,
 )
+from companion.experiment.artefacts import file_sha256
 from companion.experiment.identify import Mode, baseline_lti
 from sitl.config import PlantConfig
 
@@ -56,6 +58,7 @@ __all__ = [
 ]
 
 _LOG = logging.getLogger(__name__)
+_BLAS_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 FloatArray = npt.NDArray[np.float64]
 
 
@@ -99,17 +102,21 @@ def design_step(
     """Step 2 (module docstring). Returns the ``design`` summary of the report."""
     dt = companion.control.sample_time_s
     if mode == "thrust":
-        q_c = builtin_thrust_design(hover_thrust=hover_thrust, dt_s=dt,
-                                    q_cutoff_hz=companion.control.thrust_q_cutoff_hz).q  # fmt: skip
+        q_c = builtin_thrust_design(
+            hover_thrust=hover_thrust, dt_s=dt, q_cutoff_hz=companion.control.thrust_q_cutoff_hz
+        ).q
     else:
         q_c = builtin_position_design(dt_s=dt).q
     p_tf = _tf(p_hat, dt)
     inv = stable_inverse(p_tf, _tf(q_c, dt))
-    design = DobDesign(mode, dt, p_hat, tf_coeffs(inv.q), tf_coeffs(inv.m), "experiment",
-                       tuple(inv.actions))  # fmt: skip
+    design = DobDesign(
+        mode, dt, p_hat, tf_coeffs(inv.q), tf_coeffs(inv.m), "experiment", tuple(inv.actions)
+    )
     out_dir.mkdir(parents=True, exist_ok=True)
-    design_file = {"sample_time_s": dt, mode: {"P_hat": p_hat.to_json(),
-                   "Q": design.q.to_json(), "M": design.m.to_json()}}  # fmt: skip
+    design_file = {
+        "sample_time_s": dt,
+        mode: {"P_hat": p_hat.to_json(), "Q": design.q.to_json(), "M": design.m.to_json()},
+    }
     (out_dir / "design.json").write_text(json.dumps(design_file, indent=1) + "\n")
     c = baseline_lti(mode, hover_thrust, dt, companion)
     checks = check_design(p_tf, c, inv.m, inv.q, inverse_actions=inv.actions)
@@ -120,8 +127,12 @@ def design_step(
         ld: LearningDesign = sd.learning
         learning[method] = _json_safe(ld.report())
         if ld.filter is not None:
-            for name, mat in (("A", ld.filter.A), ("B", ld.filter.B), ("C", ld.filter.C),
-                              ("D", ld.filter.D)):  # fmt: skip
+            for name, mat in (
+                ("A", ld.filter.A),
+                ("B", ld.filter.B),
+                ("C", ld.filter.C),
+                ("D", ld.filter.D),
+            ):
                 filters[f"{method}_{name}"] = np.asarray(mat, dtype=float)
     np.savez(out_dir / "learning_filters.npz", **filters)  # type: ignore[arg-type]
     summary: dict[str, Any] = {
@@ -133,7 +144,9 @@ def design_step(
         "Q": design.q.to_json(),
         "C": None if c is None else tf_coeffs(c).to_json(),
         "C_description": "daemon PX4-style altitude controller, exact LTI form (e → thrust "
-        "deviation)" if c is not None else "none (autopilot loop inside P, C = 0)",
+        "deviation)"
+        if c is not None
+        else "none (autopilot loop inside P, C = 0)",
         "inverse_actions": list(inv.actions),
         "checks": _json_safe(checks.to_dict()),
         "learning_filters": learning,
@@ -154,38 +167,79 @@ def load_design(path: Path, mode: Mode) -> DobDesign:
     return d
 
 
-def signal_design(design: DobDesign, *, hover_thrust: float, companion: CompanionConfig,
-                  method: str, stored: Path | None = None) -> Any:  # fmt: skip
+def signal_design(
+    design: DobDesign,
+    *,
+    hover_thrust: float,
+    companion: CompanionConfig,
+    method: str,
+    stored: Path | None = None,
+) -> Any:
     """:class:`~companion.predictor.signals.SignalDesign` of ``design`` for ``method``; with
     ``stored`` (a ``learning_filters.npz``) an LTI filter is rebuilt instead of re-solved."""
     from companion.control.learning import design_learning_filter
     from companion.predictor.signals import SignalDesign
 
     lim = companion.limits
-    sd = SignalDesign.for_daemon(design, hover_thrust=hover_thrust, thrust_min=lim.thrust_min,
-                                 thrust_max=lim.thrust_max, method=method)  # fmt: skip
+    sd = SignalDesign.for_daemon(
+        design,
+        hover_thrust=hover_thrust,
+        thrust_min=lim.thrust_min,
+        thrust_max=lim.thrust_max,
+        method=method,
+    )
     if stored is not None and method != "lifted":
         with np.load(stored) as data:
             if f"{method}_A" in data:
-                flt = DiscreteSS(data[f"{method}_A"], data[f"{method}_B"], data[f"{method}_C"],
-                                 data[f"{method}_D"], design.dt_s)  # fmt: skip
+                flt = DiscreteSS(
+                    data[f"{method}_A"],
+                    data[f"{method}_B"],
+                    data[f"{method}_C"],
+                    data[f"{method}_D"],
+                    design.dt_s,
+                )
                 sd._learning = LearningDesign(
-                    method=method, dt_s=design.dt_s, gamma=float("nan"), hinf_norm_T=None,  # type: ignore[arg-type]
-                    hinf_norm_1_plus_GL=None, filter=flt,
-                )  # fmt: skip
+                    method=method,  # type: ignore[arg-type]
+                    dt_s=design.dt_s,
+                    gamma=float("nan"),
+                    hinf_norm_T=None,
+                    hinf_norm_1_plus_GL=None,
+                    filter=flt,
+                )
     elif method == "lifted":
-        sd._learning = design_learning_filter("lifted", sd.F, dt_s=design.dt_s,
-                                              horizon=sd.n_steps, norms=True)  # fmt: skip
+        sd._learning = design_learning_filter(
+            "lifted", sd.F, dt_s=design.dt_s, horizon=sd.n_steps, norms=True
+        )
     return sd
 
 
-def _fly_dataset_drop(job: tuple[int, float, int, str, DobDesign, PlantConfig, str]) -> float:
+def _fly_dataset_drop(
+    job: tuple[int, float, int, str, DobDesign, PlantConfig, str],
+) -> dict[str, Any]:
+    from companion.predictor.dataset import label_log
+    from companion.predictor.labels import LabelConfig
     from companion.simflight import DropFlightConfig, fly_drop
 
-    _i, mass, seed, mode, design, plant, path = job
-    cfg = DropFlightConfig(mass_kg=mass, seed=seed, mode=mode, dob="standard",  # type: ignore[arg-type]
-                           plant=plant, design=design, record_s=8.2)  # fmt: skip
-    return fly_drop(cfg, log_path=Path(path)).wall_time_s
+    i, mass, seed, mode, design, plant, path = job
+    cfg = DropFlightConfig(
+        mass_kg=mass,
+        seed=seed,
+        mode=mode,  # type: ignore[arg-type]
+        dob="standard",
+        plant=plant,
+        design=design,
+        record_s=8.2,
+    )
+    flight = fly_drop(cfg, log_path=Path(path))
+    row = label_log(Path(path), LabelConfig())  # P̂ read back from the log's design
+    row.update(
+        index=i,
+        seed=seed,
+        path=Path(path).name,
+        sha256=file_sha256(Path(path)),
+        l2_m=flight.report.get("l2_m"),
+    )
+    return row
 
 
 def dataset_step(
@@ -200,53 +254,133 @@ def dataset_step(
     workers: int = 2,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Step 3 (module docstring). Returns the dataset summary."""
-    from companion.predictor.dataset import labels_from_logs
+    """Step 3 (module docstring): flights and labels in ``workers`` processes, written in the
+    layout of :mod:`companion.predictor.dataset` (``flights/``, ``labels.npz``,
+    ``manifest.json``; read by :func:`~companion.predictor.dataset.load_dataset`)."""
+    from companion.predictor.dataset import load_dataset
+    from companion.predictor.labels import LabelConfig
 
     flights = out_dir / "flights"
     flights.mkdir(parents=True, exist_ok=True)
     masses = np.round(np.linspace(mass_min_kg, mass_max_kg, n), 6)
-    jobs = [(i, float(m), seed * 1000 + i, design.mode, design, plant,
-             str(flights / f"drop_{i:03d}_m{m:.4f}kg.mcap")) for i, m in enumerate(masses)]  # fmt: skip
+    jobs = [
+        (
+            i,
+            float(m),
+            seed * 1000 + i,
+            design.mode,
+            design,
+            plant,
+            str(flights / f"drop_{i:03d}_m{m:.4f}kg.mcap"),
+        )
+        for i, m in enumerate(masses)
+    ]
+    rows: list[dict[str, Any]] = []
     bar = tqdm(total=len(jobs), desc="dataset drops", unit="drop", disable=not progress)
     if workers > 1:
-        ctx = multiprocessing.get_context("fork" if os.name == "posix" else "spawn")
-        with ctx.Pool(workers) as pool:
-            for _ in pool.imap_unordered(_fly_dataset_drop, jobs):
-                bar.update()
+        # Fresh (spawned) workers with single-threaded BLAS: the label solves are dense
+        # linear algebra, and `workers` processes × multi-threaded BLAS oversubscribe the
+        # cores (2.5× slower on this 2-core machine).
+        saved = {k: os.environ.get(k) for k in _BLAS_ENV}
+        os.environ.update(dict.fromkeys(_BLAS_ENV, "1"))
+        try:
+            ctx = multiprocessing.get_context("spawn")
+            with ctx.Pool(workers) as pool:
+                for row in pool.imap_unordered(_fly_dataset_drop, jobs):
+                    rows.append(row)
+                    bar.update()
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
     else:
         for job in jobs:
-            _fly_dataset_drop(job)
+            rows.append(_fly_dataset_drop(job))
             bar.update()
     bar.close()
-    ds = labels_from_logs(flights, out_dir, capacity_kg=plant.payload_capacity_kg,
-                          progress=progress)  # fmt: skip
-    fit = np.asarray([f.get("fit_rms_m", np.nan) for f in ds.manifest.get("files", [])])
+    rows.sort(key=lambda r: int(r["index"]))
+    lcfg = LabelConfig()
+    np.savez(
+        out_dir / "labels.npz",
+        masses_kg=np.array([r["mass_kg"] for r in rows]),
+        labels=np.stack([r["label"] for r in rows]),
+        offsets=np.array([r["offset"] for r in rows]),
+        fit_rms_m=np.array([r["fit_rms_m"] for r in rows]),
+        dt_s=np.array(lcfg.dt_s),
+    )
+    manifest = {
+        "format": 1,
+        "source": "companion experiment (companion.simflight, identified design)",
+        "n": len(rows),
+        "mode": design.mode,
+        "dob": "standard",
+        "seed": seed,
+        "masses_kg": masses.tolist(),
+        "seeds": [j[2] for j in jobs],
+        "capacity_kg": plant.payload_capacity_kg,
+        "plant": plant.model_dump(mode="json"),
+        "label_config": asdict(lcfg),
+        "p_hat": rows[0]["p_hat"] if rows else None,
+        "labels_sha256": file_sha256(out_dir / "labels.npz"),
+        "files": [
+            {k: r[k] for k in ("path", "mass_kg", "seed", "sha256", "offset", "fit_rms_m", "l2_m")}
+            for r in rows
+        ],
+    }
+    (out_dir / "manifest.json").write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    ds = load_dataset(out_dir)
+    fit = np.asarray([r["fit_rms_m"] for r in rows])
     return {
         "n": int(ds.masses_kg.size),
         "mass_range_kg": [float(ds.masses_kg.min()), float(ds.masses_kg.max())],
         "dob": "standard",
         "seeds": [j[2] for j in jobs],
         "label_rms": float(np.sqrt(np.mean(ds.labels**2))),
-        "label_fit_rms_m_max": float(np.nanmax(fit)) if fit.size else None,
+        "label_fit_rms_m_max": float(np.max(fit)) if fit.size else None,
         "labels_sha256": ds.labels_sha256,
     }
 
 
-def train_step(dataset_dir: Path, out_dir: Path, *, iterations: int, seed: int,
-               decimation: int, progress: bool = True) -> dict[str, Any]:  # fmt: skip
+def train_step(
+    dataset_dir: Path,
+    out_dir: Path,
+    *,
+    iterations: int,
+    seed: int,
+    decimation: int,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Step 4: train the predictor (torch imported here only)."""
     from companion.predictor.dataset import load_dataset
     from companion.predictor.train import TrainConfig, train_predictor, write_outputs
 
     ds = load_dataset(dataset_dir)
     cfg = TrainConfig(iterations=iterations, seed=seed, decimation=decimation)
-    res = train_predictor(ds.masses_kg, ds.labels, dt_s=ds.dt_s, capacity_kg=ds.capacity_kg,
-                          mode=ds.mode, config=cfg, progress=progress)  # fmt: skip
+    res = train_predictor(
+        ds.masses_kg,
+        ds.labels,
+        dt_s=ds.dt_s,
+        capacity_kg=ds.capacity_kg,
+        mode=ds.mode,
+        config=cfg,
+        progress=progress,
+    )
     write_outputs(res, out_dir, extra_report={"dataset_sha256": ds.labels_sha256})
     rep = res.report
-    return {k: rep[k] for k in ("final_train_rmse", "final_val_rmse", "min_val_rmse",
-            "label_rms", "n_samples", "wall_time_s", "weights_sha256")}  # fmt: skip
+    return {
+        k: rep[k]
+        for k in (
+            "final_train_rmse",
+            "final_val_rmse",
+            "min_val_rmse",
+            "label_rms",
+            "n_samples",
+            "wall_time_s",
+            "weights_sha256",
+        )
+    }
 
 
 def signals_step(
@@ -269,18 +403,27 @@ def signals_step(
     arrays: dict[str, FloatArray] = {}
     summary: dict[str, Any] = {}
     for method in methods:
-        sd = signal_design(design, hover_thrust=hover_thrust, companion=companion,
-                           method=method, stored=filters)  # fmt: skip
+        sd = signal_design(
+            design, hover_thrust=hover_thrust, companion=companion, method=method, stored=filters
+        )
         for m in masses:
             sig = compute_learning_signal(sd, pred, m)
             sim = simulate_simulated_system(sd.p_hat, sd.c, sd.m, sd.q, sig.d_p)
             tag = f"{method}_{m:.4f}"
-            arrays.update({f"{tag}_d_l": sig.d_l, f"{tag}_e_p": sig.e_p,
-                           f"{tag}_e_a_pred": sig.e_a_pred, f"{tag}_d_p": sig.d_p,
-                           f"{tag}_d_hat_p": np.asarray(sim["d_hat_p"], dtype=float)})  # fmt: skip
-            summary[tag] = {"e_p_l2_m": float(np.linalg.norm(sig.e_p)),
-                            "e_a_pred_l2_m": float(np.linalg.norm(sig.e_a_pred)),
-                            "d_l_peak": float(np.max(np.abs(sig.d_l)))}  # fmt: skip
+            arrays.update(
+                {
+                    f"{tag}_d_l": sig.d_l,
+                    f"{tag}_e_p": sig.e_p,
+                    f"{tag}_e_a_pred": sig.e_a_pred,
+                    f"{tag}_d_p": sig.d_p,
+                    f"{tag}_d_hat_p": np.asarray(sim["d_hat_p"], dtype=float),
+                }
+            )
+            summary[tag] = {
+                "e_p_l2_m": float(np.linalg.norm(sig.e_p)),
+                "e_a_pred_l2_m": float(np.linalg.norm(sig.e_a_pred)),
+                "d_l_peak": float(np.max(np.abs(sig.d_l))),
+            }
     out_dir.mkdir(parents=True, exist_ok=True)
     np.savez(out_dir / "signals.npz", **arrays)  # type: ignore[arg-type]
     return summary

@@ -37,7 +37,9 @@ def _paper(mass_kg: float, metric: str, dob: str) -> float | None:
     return None if val is None else float(val)
 
 
-def _find(cases: list[dict[str, Any]], mass: float, dob: str, method: str | None) -> dict[str, Any] | None:  # fmt: skip
+def _find(
+    cases: list[dict[str, Any]], mass: float, dob: str, method: str | None
+) -> dict[str, Any] | None:
     for c in cases:
         if abs(c["mass_kg"] - mass) < 1e-9 and c["dob"] == dob and c.get("method") == method:
             return c
@@ -54,14 +56,15 @@ def ratios(cases: list[dict[str, Any]], default_method: str) -> list[dict[str, A
         none, std = _find(cases, m, "none", None), _find(cases, m, "standard", None)
         for meth in methods:
             hyb = _find(cases, m, "hybrid", meth)
-            row: dict[str, Any] = {"mass_kg": m, "method": meth,
-                                   "default": meth == default_method}  # fmt: skip
+            row: dict[str, Any] = {"mass_kg": m, "method": meth, "default": meth == default_method}
             for metric in ("l2_m", "max_dev_m"):
                 ps, pn, ph = (_paper(m, metric, d) for d in ("standard", "none", "hybrid"))
                 row[f"hybrid_over_standard_{metric}"] = (
-                    hyb[metric] / std[metric] if hyb and std and std[metric] > 0 else None)
+                    hyb[metric] / std[metric] if hyb and std and std[metric] > 0 else None
+                )
                 row[f"standard_over_none_{metric}"] = (
-                    std[metric] / none[metric] if std and none and none[metric] > 0 else None)
+                    std[metric] / none[metric] if std and none and none[metric] > 0 else None
+                )
                 row[f"paper_hybrid_over_standard_{metric}"] = ph / ps if ph and ps else None
                 row[f"paper_standard_over_none_{metric}"] = ps / pn if ps and pn else None
             out.append(row)
@@ -78,60 +81,87 @@ def _case_rows(report: dict[str, Any]) -> list[list[str]]:
     rows = []
     for c in report["cases"]:
         label = c["dob"] + (f" ({c['method']})" if c.get("method") else "")
-        rows.append([f"{c['mass_kg']:.3f}", label,
-                     _f(c["l2_m"]), _f(_paper(c["mass_kg"], "l2_m", c["dob"])),
-                     _f(c["max_dev_m"]), _f(_paper(c["mass_kg"], "max_dev_m", c["dob"]), 3),
-                     _f(c["ss_err_m"]), _f(_paper(c["mass_kg"], "ss_err_m", c["dob"]), 2)])  # fmt: skip
+        rows.append(
+            [
+                f"{c['mass_kg']:.3f}",
+                label,
+                _f(c["l2_m"]),
+                _f(_paper(c["mass_kg"], "l2_m", c["dob"])),
+                _f(c["max_dev_m"]),
+                _f(_paper(c["mass_kg"], "max_dev_m", c["dob"]), 3),
+                _f(c["ss_err_m"]),
+                _f(_paper(c["mass_kg"], "ss_err_m", c["dob"]), 2),
+            ]
+        )
     return rows
 
 
 def _ratio_rows(report: dict[str, Any]) -> list[list[str]]:
     rows = []
     for r in report["ratios"]:
-        rows.append([f"{r['mass_kg']:.3f}", r["method"] + (" *" if r["default"] else ""),
-                     _f(r["hybrid_over_standard_l2_m"], 3),
-                     _f(r["paper_hybrid_over_standard_l2_m"], 3),
-                     _f(r["standard_over_none_l2_m"], 3),
-                     _f(r["paper_standard_over_none_l2_m"], 3),
-                     _f(r["hybrid_over_standard_max_dev_m"], 3),
-                     _f(r["paper_hybrid_over_standard_max_dev_m"], 3)])  # fmt: skip
+        rows.append(
+            [
+                f"{r['mass_kg']:.3f}",
+                r["method"] + (" *" if r["default"] else ""),
+                _f(r["hybrid_over_standard_l2_m"], 3),
+                _f(r["paper_hybrid_over_standard_l2_m"], 3),
+                _f(r["standard_over_none_l2_m"], 3),
+                _f(r["paper_standard_over_none_l2_m"], 3),
+                _f(r["hybrid_over_standard_max_dev_m"], 3),
+                _f(r["paper_hybrid_over_standard_max_dev_m"], 3),
+            ]
+        )
     return rows
 
 
 _CASE_HEAD = ["mass kg", "DOB", "l2 m", "paper", "max dev m", "paper", "ss err m", "paper"]
-_RATIO_HEAD = ["mass kg", "method", "hyb/std l2", "paper", "std/none l2", "paper",
-               "hyb/std max", "paper"]  # fmt: skip
+_RATIO_HEAD = [
+    "mass kg",
+    "method",
+    "hyb/std l2",
+    "paper",
+    "std/none l2",
+    "paper",
+    "hyb/std max",
+    "paper",
+]
 
 
 def _header(report: dict[str, Any]) -> str:
-    return (f"stack {report['stack']}, mode {report['mode']}, autopilot {report['autopilot']}, "
-            f"default method {report['default_method']}, seed {report['seed']}")  # fmt: skip
+    return (
+        f"stack {report['stack']}, mode {report['mode']}, autopilot {report['autopilot']}, "
+        f"default method {report['default_method']}, seed {report['seed']}"
+    )
 
 
 def markdown_table(report: dict[str, Any]) -> str:
     """Markdown: the cases, then the ratios, then the comparison note."""
+
     def md(head: list[str], rows: list[list[str]]) -> list[str]:
-        return (["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-                + ["| " + " | ".join(r) + " |" for r in rows])  # fmt: skip
+        return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + [
+            "| " + " | ".join(r) + " |" for r in rows
+        ]
 
     lines = [f"*{_header(report)}*", ""]
     lines += md(_CASE_HEAD, _case_rows(report))
     lines += ["", "Ratios (* = default method):", ""]
     lines += md(_RATIO_HEAD, _ratio_rows(report))
-    lines += ["", COMPARE_NOTE]
+    lines += ["", COMPARE_NOTE, *("Note: " + n for n in report.get("notes", []))]
     return "\n".join(lines) + "\n"
 
 
 def text_table(report: dict[str, Any]) -> str:
     """Fixed-width text version of :func:`markdown_table`."""
+
     def fmt(head: list[str], rows: list[list[str]]) -> list[str]:
-        w = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h)
-             for i, h in enumerate(head)]  # fmt: skip
+        w = [
+            max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)
+        ]
         return ["  ".join(c.rjust(w[i]) for i, c in enumerate(r)) for r in [head, *rows]]
 
     lines = [_header(report), ""]
     lines += fmt(_CASE_HEAD, _case_rows(report))
     lines += ["", "Ratios (* = default method):"]
     lines += fmt(_RATIO_HEAD, _ratio_rows(report))
-    lines += ["", COMPARE_NOTE]
+    lines += ["", COMPARE_NOTE, *("Note: " + n for n in report.get("notes", []))]
     return "\n".join(lines) + "\n"

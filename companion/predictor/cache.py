@@ -1,11 +1,12 @@
 """On-disk cache of per-mass learning signals.
 
 One entry per namespace (e.g. ``thrust-lifted``: mode and learning-filter method, so signal
-families coexist) and quantised mass (default resolution 1 g): ``thrust-lifted_m000095x1000ug.npz``
-holding the arrays of a :class:`LearningSignal` plus the design hash, and a sidecar ``.json``
-with the SHA-256 of the ``.npz`` bytes and the design hash. The design hash (:func:`design_hash`) covers
-everything that determines a signal: P̂, C, M, Q coefficients, the learning-filter method and
-its parameters, the predictor weights hash and the sample time.
+families coexist) and quantised mass (default resolution 1 g):
+``thrust-lifted_m000095x1000ug.npz`` holding the arrays of a :class:`LearningSignal` plus the
+design hash, and a sidecar ``.json`` with the SHA-256 of the ``.npz`` bytes and the design
+hash. The design hash (:func:`design_hash`) covers everything that determines a signal: P̂,
+C, M, Q coefficients, the learning-filter method and its parameters, the predictor weights
+hash and the sample time.
 
 Lookup outcomes (:class:`CacheStatus`): ``hit``; ``miss`` (no entry); ``stale`` (the entry was
 made for another design hash); ``corrupt`` (sidecar missing or unreadable, checksum mismatch,
@@ -219,13 +220,13 @@ class SignalCache:
         self.directory.mkdir(parents=True, exist_ok=True)
         npz_path, side_path = self.paths(signal.mass_kg, namespace)
         buf = io.BytesIO()
-        np.savez(
-            buf,
-            key=np.array(signal.key),
-            mass_kg=np.array(signal.mass_kg),
-            dt_s=np.array(signal.dt_s),
+        payload: dict[str, Any] = {
+            "key": np.array(signal.key),
+            "mass_kg": np.array(signal.mass_kg),
+            "dt_s": np.array(signal.dt_s),
             **{k: np.asarray(getattr(signal, k), dtype=np.float64) for k in _ARRAYS},
-        )
+        }
+        np.savez(buf, **payload)
         blob = buf.getvalue()
         _atomic_write(npz_path, blob)
         side = {

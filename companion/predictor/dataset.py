@@ -176,8 +176,11 @@ def _write_outputs(
     )
     manifest["labels_sha256"] = _sha256(npz)
     manifest["files"] = [
-        {k: r[k] for k in ("path", "mass_kg", "seed", "sha256", "offset", "fit_rms_m", "l2_m")
-         if k in r}
+        {
+            k: r[k]
+            for k in ("path", "mass_kg", "seed", "sha256", "offset", "fit_rms_m", "l2_m")
+            if k in r
+        }
         for r in rows
     ]
     manifest["p_hat"] = rows[0]["p_hat"] if rows else None

@@ -20,8 +20,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("dataset"), help="output directory")
     parser.add_argument("--plant", type=Path, default=None, help="SITL plant TOML")
     parser.add_argument("--mode", choices=("thrust", "position"), default="thrust")
-    parser.add_argument("--dob", choices=("standard", "none"), default="standard",
-                        help="DOB during the dataset flights (labels do not depend on it)")
+    parser.add_argument(
+        "--dob",
+        choices=("standard", "none"),
+        default="standard",
+        help="DOB during the dataset flights (labels do not depend on it)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="base seed (flight i: 1000·S + i)")
     parser.add_argument("--mass-min", type=float, default=0.02, help="kg")
     parser.add_argument("--mass-max", type=float, default=0.19, help="kg")
@@ -33,8 +37,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Build the dataset and print a summary."""
+    import logging
+
     from companion.predictor.dataset import DatasetConfig, build_dataset, labels_from_logs
     from companion.predictor.precompute_cli import parse_masses
+
+    # one "log opened" line per flight would scroll the progress bar away
+    logging.getLogger("companion.flightlog.writer").setLevel(logging.WARNING)
 
     if args.from_logs is not None:
         ds = labels_from_logs(args.from_logs, args.out, progress=not args.no_progress)
@@ -52,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
         )
         ds = build_dataset(cfg, args.out, progress=not args.no_progress)
     m = ds.manifest
-    print(f"{len(ds.masses_kg)} drops, masses {ds.masses_kg.min():.3f}–{ds.masses_kg.max():.3f} "
-          f"kg, labels {ds.labels.shape}, wall {m.get('wall_time_s', 0.0):.1f} s → {args.out}")
+    print(
+        f"{len(ds.masses_kg)} drops, masses {ds.masses_kg.min():.3f}–{ds.masses_kg.max():.3f} "
+        f"kg, labels {ds.labels.shape}, wall {m.get('wall_time_s', 0.0):.1f} s → {args.out}"
+    )
     return 0

@@ -54,12 +54,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Compute every missing mass; print hit/miss counts and timings."""
+    from companion.daemon.config import load_config
     from companion.predictor.cache import SignalCache
     from companion.predictor.inference import Predictor
     from companion.predictor.provider import signal_design_for_config
     from companion.predictor.signals import LearningSignalProvider
-
-    from companion.daemon.config import load_config
 
     cfg = load_config(args.config)
     hover = args.hover_thrust or cfg.vehicle.fallback_hover_thrust
@@ -68,6 +67,14 @@ def run(args: argparse.Namespace) -> int:
     cache = SignalCache(args.cache_dir, mass_resolution_kg=args.resolution_kg)
     provider = LearningSignalProvider(design, predictor, cache)
     masses = parse_masses(args.masses)
+    lo, hi = predictor.mass_range_kg
+    outside = [m for m in masses if not lo - 1e-9 <= m <= hi + 1e-9]
+    if outside:
+        print(
+            f"refusing masses outside the predictor's trained range [{lo:g}, {hi:g}] kg: "
+            + ", ".join(f"{m:g}" for m in outside)
+        )
+        return 2
     counts: dict[str, int] = {}
     t0 = time.perf_counter()
     for m in tqdm(masses, desc="signals", unit="mass", disable=args.no_progress):
@@ -75,7 +82,9 @@ def run(args: argparse.Namespace) -> int:
         status = provider.last_status.value if provider.last_status else "?"
         counts[status] = counts.get(status, 0) + 1
     wall = time.perf_counter() - t0
-    print(f"{len(masses)} masses ({design.mode}, {design.method}) in {wall:.2f} s: "
-          + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
+    print(
+        f"{len(masses)} masses ({design.mode}, {design.method}) in {wall:.2f} s: "
+        + ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
+    )
     print(f"cache: {cache.directory} (key {provider.key[:16]}…)")
     return 0

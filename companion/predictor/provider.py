@@ -91,8 +91,9 @@ class DaemonLearningSource:
         meth = method or self.config.control.method
         with self._lock:
             if meth not in self._providers:
-                design = signal_design_for_config(self.config, hover_thrust=self._hover,
-                                                  method=meth)
+                design = signal_design_for_config(
+                    self.config, hover_thrust=self._hover, method=meth
+                )
                 self._providers[meth] = LearningSignalProvider(design, self.predictor, self.cache)
             return self._providers[meth]
 

@@ -11,10 +11,10 @@ For a payload mass m:
 4. for the report, the actual system under Assumption 1 (P = P̂, d_a = d_p) with d_l added gives
    the predicted ``e_a`` (= T{e_p}).
 
-:class:`LearningSignalProvider` serves signals from the :class:`~companion.predictor.cache.SignalCache`
-and computes (and stores) a missing mass on demand. The cache key is the SHA-256 of P̂, C, M, Q
-coefficients, the learning-filter method and its parameters, the predictor weights hash, the
-sample time and the signal length.
+:class:`LearningSignalProvider` serves signals from the
+:class:`~companion.predictor.cache.SignalCache` and computes (and stores) a missing mass on
+demand. The cache key is the SHA-256 of P̂, C, M, Q coefficients, the learning-filter method
+and its parameters, the predictor weights hash, the sample time and the signal length.
 """
 
 from __future__ import annotations
@@ -53,7 +53,10 @@ def _coeffs(sys: DiscreteLTI | None) -> dict[str, Any] | None:
     if sys is None:
         return None
     tf = sys.to_tf()
-    return {"num": np.asarray(tf.num, dtype=np.float64), "den": np.asarray(tf.den, dtype=np.float64)}
+    return {
+        "num": np.asarray(tf.num, dtype=np.float64),
+        "den": np.asarray(tf.den, dtype=np.float64),
+    }
 
 
 @dataclass
@@ -235,15 +238,20 @@ class LearningSignalProvider:
     ) -> None:
         if method is not None and method != design.method:
             design = SignalDesign(
-                p_hat=design.p_hat, m=design.m, q=design.q, c=design.c, dt_s=design.dt_s,
-                mode=design.mode, method=method, params=design.params, n_steps=design.n_steps,
+                p_hat=design.p_hat,
+                m=design.m,
+                q=design.q,
+                c=design.c,
+                dt_s=design.dt_s,
+                mode=design.mode,
+                method=method,
+                params=design.params,
+                n_steps=design.n_steps,
             )
         self.design = design
         self.predictor = predictor
         self.cache = cache
-        self.key = design_hash(
-            {**design.hash_parts(), "predictor_sha256": predictor.weights_hash}
-        )
+        self.key = design_hash({**design.hash_parts(), "predictor_sha256": predictor.weights_hash})
         self.namespace = f"{design.mode}-{design.method}"
         self.last_status: CacheStatus | None = None
         self._memory: dict[float, LearningSignal] = {}
@@ -268,10 +276,17 @@ class LearningSignalProvider:
         else:
             self.last_status = CacheStatus.MISS
         lo, hi = self.predictor.mass_range_kg
-        sig = compute_learning_signal(self.design, self.predictor, min(max(m, lo), hi), key=self.key)
+        sig = compute_learning_signal(
+            self.design, self.predictor, min(max(m, lo), hi), key=self.key
+        )
         sig = LearningSignal(
-            mass_kg=m, d_l=sig.d_l, e_p=sig.e_p, e_a_pred=sig.e_a_pred, d_p=sig.d_p,
-            key=self.key, dt_s=sig.dt_s,
+            mass_kg=m,
+            d_l=sig.d_l,
+            e_p=sig.e_p,
+            e_a_pred=sig.e_a_pred,
+            d_p=sig.d_p,
+            key=self.key,
+            dt_s=sig.dt_s,
         )
         if self.cache is not None:
             self.cache.put(sig, namespace=self.namespace)

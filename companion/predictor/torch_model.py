@@ -8,6 +8,7 @@ This is one of the only modules that imports torch (with ``train.py``).
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 import torch
 from torch import nn
 
@@ -35,7 +36,7 @@ class DisturbanceLSTM(nn.Module):
         return out
 
 
-def _np(t: torch.Tensor) -> np.ndarray:  # type: ignore[type-arg]
+def _np(t: torch.Tensor) -> npt.NDArray[np.float64]:
     return np.asarray(t.detach().cpu().numpy(), dtype=np.float64)
 
 
@@ -43,10 +44,10 @@ def export_weights(model: DisturbanceLSTM, meta: PredictorMeta) -> PredictorWeig
     """Copy the torch parameters (gate order i, f, g, o) into :class:`PredictorWeights`."""
     lstm = model.lstm
     weights = PredictorWeights(
-        weight_ih=_np(lstm.weight_ih_l0),
-        weight_hh=_np(lstm.weight_hh_l0),
-        bias_ih=_np(lstm.bias_ih_l0),
-        bias_hh=_np(lstm.bias_hh_l0),
+        weight_ih=_np(lstm.get_parameter("weight_ih_l0")),
+        weight_hh=_np(lstm.get_parameter("weight_hh_l0")),
+        bias_ih=_np(lstm.get_parameter("bias_ih_l0")),
+        bias_hh=_np(lstm.get_parameter("bias_hh_l0")),
         fc_weight=_np(model.fc.weight),
         fc_bias=_np(model.fc.bias),
         meta=meta,
@@ -61,10 +62,10 @@ def model_from_weights(weights: PredictorWeights) -> DisturbanceLSTM:
         input_size=int(weights.weight_ih.shape[1]), hidden_size=weights.hidden_size
     )
     with torch.no_grad():
-        model.lstm.weight_ih_l0.copy_(torch.from_numpy(weights.weight_ih))
-        model.lstm.weight_hh_l0.copy_(torch.from_numpy(weights.weight_hh))
-        model.lstm.bias_ih_l0.copy_(torch.from_numpy(weights.bias_ih))
-        model.lstm.bias_hh_l0.copy_(torch.from_numpy(weights.bias_hh))
+        model.lstm.get_parameter("weight_ih_l0").copy_(torch.from_numpy(weights.weight_ih))
+        model.lstm.get_parameter("weight_hh_l0").copy_(torch.from_numpy(weights.weight_hh))
+        model.lstm.get_parameter("bias_ih_l0").copy_(torch.from_numpy(weights.bias_ih))
+        model.lstm.get_parameter("bias_hh_l0").copy_(torch.from_numpy(weights.bias_hh))
         model.fc.weight.copy_(torch.from_numpy(weights.fc_weight))
         model.fc.bias.copy_(torch.from_numpy(weights.fc_bias))
     return model

@@ -1,6 +1,7 @@
 """Training of the Fig. 11 LSTM as in section 4.1 (needs the ``train`` extra: torch).
 
-- 80/20 train/validation split by a seeded permutation;
+- 80/20 train/validation split by a seeded permutation (the lightest and heaviest drops stay
+  in training, so the validated range is the trained range);
 - full-batch gradient descent (one iteration = one Adam step on the mean loss over the whole
   training set), Adam with learning rate 0.01 and no decay;
 - gradient clipping at 1 (global L2 norm, ``clip_grad_norm_``);
@@ -71,12 +72,23 @@ class TrainResult:
 
 
 def split_indices(
-    n: int, val_fraction: float, seed: int
+    n: int, val_fraction: float, seed: int, masses_kg: FloatArray | None = None
 ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-    """Seeded random split of ``range(n)`` into (train, validation), both sorted."""
-    perm = np.random.default_rng(seed).permutation(n)
+    """Seeded random split of ``range(n)`` into (train, validation), both sorted.
+
+    With ``masses_kg`` the lightest and heaviest samples always stay in the training set, so
+    the trained mass range is the dataset's and validation is interpolation, never
+    extrapolation (the predictor refuses masses outside the trained range).
+    """
+    candidates = np.arange(n)
+    if masses_kg is not None and n > 2:
+        ends = {int(np.argmin(masses_kg)), int(np.argmax(masses_kg))}
+        candidates = np.array([i for i in range(n) if i not in ends])
     n_val = max(1, round(val_fraction * n)) if n > 1 else 0
-    return np.sort(perm[n_val:]), np.sort(perm[:n_val])
+    perm = np.random.default_rng(seed).permutation(candidates)
+    val = np.sort(perm[:n_val])
+    train = np.setdiff1d(np.arange(n), val)
+    return train, val
 
 
 def train_predictor(
@@ -98,7 +110,7 @@ def train_predictor(
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
     torch.set_flush_denormal(True)  # saturated gates otherwise slow CPU training ~10x
-    train_idx, val_idx = split_indices(masses.shape[0], cfg.val_fraction, cfg.seed)
+    train_idx, val_idx = split_indices(masses.shape[0], cfg.val_fraction, cfg.seed, masses)
     y_dec = y_full[:, :: cfg.decimation]
     scale = float(np.abs(y_dec[train_idx]).max()) or 1.0
     n_lstm = y_dec.shape[1]

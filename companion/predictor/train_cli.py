@@ -79,17 +79,21 @@ def run(args: argparse.Namespace) -> int:
     extra: dict[str, Any] = {"dataset": str(args.dataset), "dataset_sha256": ds.labels_sha256}
     paths = write_outputs(result, args.out, extra_report=extra)
     shutil.copyfile(Path(args.dataset) / "manifest.json", Path(args.out) / "dataset_manifest.json")
-    print(f"train RMSE {result.report['final_train_rmse']:.4g}, "
-          f"validation RMSE {result.report['final_val_rmse']:.4g} "
-          f"(label RMS {result.report['label_rms']:.4g}) in {result.report['wall_time_s']:.1f} s")
+    print(
+        f"train RMSE {result.report['final_train_rmse']:.4g}, "
+        f"validation RMSE {result.report['final_val_rmse']:.4g} "
+        f"(label RMS {result.report['label_rms']:.4g}) in {result.report['wall_time_s']:.1f} s"
+    )
     if args.holdout is not None:
         hold = evaluate_holdout(paths["weights"], args.holdout)
         report = json.loads(paths["report"].read_text())
         report["holdout"] = hold
         paths["report"].write_text(json.dumps(report, indent=1, sort_keys=True) + "\n")
         for row in hold["per_mass"]:
-            print(f"  held-out {row['mass_kg']:.3f} kg: relative error "
-                  f"{100 * row['relative_error']:.1f} %")
+            print(
+                f"  held-out {row['mass_kg']:.3f} kg: relative error "
+                f"{100 * row['relative_error']:.1f} %"
+            )
     for name, p in paths.items():
         print(f"{name}: {p}")
     return 0

@@ -18,6 +18,7 @@ import os
 import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -138,7 +139,8 @@ def save_weights(weights: PredictorWeights, path: Path) -> None:
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, meta=np.array(weights.meta.to_json()), **weights.arrays())
+            payload: dict[str, Any] = {"meta": np.array(weights.meta.to_json()), **weights.arrays()}
+            np.savez(fh, **payload)
             fh.flush()
             os.fsync(fh.fileno())
         os.chmod(tmp, 0o644)  # shipped/package data: world-readable like any other file

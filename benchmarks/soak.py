@@ -1,0 +1,115 @@
+"""Soak run (issue 6): the daemon in a long SITL hover with periodic mocap glitches.
+
+Usage::
+
+    .venv/bin/python benchmarks/soak.py [--duration-s 600] [--glitch-every-s 20]
+                                        [--glitch-s 0.1] [--json FILE]
+
+Starts ``python -m sitl`` and ``companion run`` in their own processes, takes off to 1 m,
+then hovers for ``--duration-s`` while injecting a mocap dropout of ``--glitch-s`` seconds
+(below the 0.2 s stale-mocap timeout, so control is kept) every ``--glitch-every-s`` through
+the SITL's fault queryable. The daemon's RSS and CPU (% of one core, psutil) are sampled:
+"start" is the mean of the first minute after takeoff (a 10 s warm-up excluded), "end" the mean
+of the last minute. PASS when the end RSS is within 5 % of the start RSS, the vehicle was still
+in offboard and the daemon had no failsafe at the end. Exit status 0 on PASS.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import psutil
+
+_REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(_REPO / "tests"))
+
+from daemon_process import running_daemon  # noqa: E402
+from sitl_process import running_sitl  # noqa: E402
+
+
+def _mean(values: list[float]) -> float:
+    return sum(values) / len(values) if values else float("nan")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    ap.add_argument("--duration-s", type=float, default=600.0, help="hover time, s")
+    ap.add_argument("--glitch-every-s", type=float, default=20.0, help="dropout period, s")
+    ap.add_argument("--glitch-s", type=float, default=0.1, help="dropout length, s")
+    ap.add_argument("--sample-s", type=float, default=5.0, help="RSS/CPU sample period, s")
+    ap.add_argument("--json", type=Path, default=None, help="write the results here")
+    args = ap.parse_args(argv)
+    tmp = Path(tempfile.mkdtemp(prefix="soak-"))
+    plant = tmp / "plant.toml"
+    plant.write_text("payload_mass_kg = 0.095\n", encoding="utf-8")
+    window_s = min(60.0, max(args.duration_s / 4.0, args.sample_s))
+    samples: list[tuple[float, float, float]] = []  # (t, rss MB, cpu %)
+    glitches = 0
+    with running_sitl(plant=plant) as sitl, running_daemon(sitl, tmp / "daemon") as d:
+        rc, reply = d.mission("takeoff", "1.0", timeout_s=90)
+        if rc != 0:
+            print(f"takeoff failed: {reply}", file=sys.stderr)
+            return 2
+        proc = psutil.Process(d.process.pid)
+        proc.cpu_percent(None)
+        t0 = time.monotonic()
+        next_glitch = t0 + args.glitch_every_s
+        next_sample = t0 + min(10.0, args.duration_s / 10.0)  # warm-up
+        max_alt_err = 0.0
+        while (now := time.monotonic()) < t0 + args.duration_s:
+            if now >= next_glitch:
+                d.fault({"fault": "mocap_dropout", "duration_s": args.glitch_s})
+                glitches += 1
+                next_glitch += args.glitch_every_s
+            if now >= next_sample:
+                samples.append(
+                    (now - t0, proc.memory_info().rss / 1e6, proc.cpu_percent(None))
+                )
+                state = d.sitl_state()
+                max_alt_err = max(max_alt_err, abs(-state["position_ned_m"][2] - 1.0))
+                next_sample += args.sample_s
+            time.sleep(0.05)
+        status = d.status()
+        sitl_mode = d.sitl_state()["flight_mode"]
+        exit_s = d.sigterm()
+        log_ok = not d.log().truncated
+    start = [s for s in samples if s[0] <= samples[0][0] + window_s]
+    end = [s for s in samples if s[0] >= samples[-1][0] - window_s]
+    rss0, rss1 = _mean([s[1] for s in start]), _mean([s[1] for s in end])
+    cpu0, cpu1 = _mean([s[2] for s in start]), _mean([s[2] for s in end])
+    growth = (rss1 - rss0) / rss0 * 100.0
+    ok = growth <= 5.0 and sitl_mode == "offboard" and status["failsafe"] is None
+    result: dict[str, Any] = {
+        "duration_s": args.duration_s,
+        "glitches": glitches,
+        "glitch_s": args.glitch_s,
+        "rss_start_mb": round(rss0, 2),
+        "rss_end_mb": round(rss1, 2),
+        "rss_growth_percent": round(growth, 2),
+        "cpu_start_percent": round(cpu0, 2),
+        "cpu_end_percent": round(cpu1, 2),
+        "rss_max_mb": round(max(s[1] for s in samples), 2),
+        "max_alt_err_m": round(max_alt_err, 4),
+        "failsafe_at_end": status["failsafe"],
+        "sitl_mode_at_end": sitl_mode,
+        "mocap": status["mocap"],
+        "samples_controlled": status["samples"],
+        "sigterm_exit_s": round(exit_s, 3),
+        "log_finished": log_ok,
+        "pass": ok,
+    }
+    print(json.dumps(result, indent=2))
+    print("PASS" if ok else "FAIL")
+    if args.json is not None:
+        args.json.write_text(json.dumps({**result, "samples": samples}, indent=2))
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,341 @@
+"""Step 6 through the whole product (``--stack full``): SITL process, daemon process, mission API.
+
+Per case, in real time:
+
+1. a plant file with the case's payload hooked (``payload_mass_kg``) and its seed is written
+   and a fresh ``python -m sitl --plant FILE`` started on free loopback ports (UDP for the two
+   MAVLink clients, TCP for zenoh) — a fresh SITL is how the payload is attached again;
+2. ``python -m companion run --config FILE`` is started with a config pointing at that SITL,
+   the experiment's design file (``control.design_file``: P̂, M, Q), the actuation mode, the
+   default method and a per-case log directory; torch is never loaded in it;
+3. the mission client (:mod:`mission.client`) sends ``takeoff(1.0)``, then
+   ``drop(mass, dob=…, method=…)`` — the daemon validates, releases, records the 7.7 s window
+   and replies with the metrics — and, with ``land=True``, ``land()``;
+   Before the daemon starts, the hooked payload is recorded in its state file
+   (:meth:`~companion.daemon.state_store.StateStore.record_attached`, ``source="operator"``:
+   the operator's confirmation after loading a payload), as the daemon refuses drops of a
+   payload it does not know to be attached;
+4. the daemon gets SIGTERM (control back to the autopilot, log finished), then the SITL.
+
+The metrics are the daemon's own reply; the trace for the figures is read back from the
+daemon's MCAP log. ``parallel`` cases run at once, each on its own ports (2 on this 2-core
+machine keeps every 100 Hz loop on time).
+
+The hybrid DOB's learning signal comes from the daemon's own provider
+(:mod:`companion.predictor.provider`) with the experiment's design file. Its cache is the
+run's ``<work_dir>/shared-state/learning_signals`` (``STATE_DIRECTORY`` of the daemons), filled
+before the flights by :func:`prefill_signals`. The provider loads the predictor weights
+shipped in the package — the daemon config has no key for another weights file — so the
+full stack's hybrid runs with the shipped predictor, not step 4's (``--stack sim`` uses
+step 4's); ``COMPANION_PREDICTOR_WEIGHTS`` is set to step 4's weights for a provider that
+reads it. Without a provider the daemon refuses hybrid drops (``unsupported``) and the case is
+reported with that refusal.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from companion.experiment.simstack import Case, CaseResult, case_trace
+from sitl.config import PlantConfig
+
+__all__ = ["FullStackError", "FullStackOptions", "fly_case_full", "fly_cases_full"]
+
+_LOG = logging.getLogger(__name__)
+_REPO = Path(__file__).resolve().parents[2]
+
+
+class FullStackError(RuntimeError):
+    """A process did not start or a mission command failed."""
+
+
+@dataclass(frozen=True, slots=True)
+class FullStackOptions:
+    """design_file: the daemon design JSON. plant: base plant (payload and seed set per case).
+    seeds: plant seed per mass. weights: predictor ``.npz``. work_dir: per-case files.
+    log_dir: where the case logs are copied. parallel: cases at a time. land: land after the
+    drop. takeoff_alt_m: m. timeout_s: per mission command, s. settle_s, steady_s: the
+    daemon's ``hover.settle_s`` / ``hover.steady_s`` (s): the hover after offboard entry must
+    have settled before the drop (the payload's weight makes the entry transient last
+    several seconds; the daemon's 2 s default drops in it)."""
+
+    design_file: Path
+    plant: PlantConfig
+    seeds: dict[float, int]
+    mode: str
+    autopilot: str
+    weights: Path
+    work_dir: Path
+    log_dir: Path
+    parallel: int = 2
+    signals: dict[str, npt.NDArray[np.float64]] | None = None
+    land: bool = False
+    takeoff_alt_m: float = 1.0
+    timeout_s: float = 90.0
+    settle_s: float = 8.0
+    steady_s: float = 2.0
+
+
+def _free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return f'"{v}"'
+    return repr(v)
+
+
+def _wait_line(proc: subprocess.Popen[str], prefix: str, timeout_s: float) -> str | None:
+    got: list[str] = []
+
+    def reader() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if line.startswith(prefix):
+                got.append(line.strip())
+                return
+
+    th = threading.Thread(target=reader, daemon=True)
+    th.start()
+    th.join(timeout_s)
+    return got[0] if got else None
+
+
+def _stop(proc: subprocess.Popen[str], timeout_s: float = 10.0) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5.0)
+    if proc.stdout is not None:
+        proc.stdout.close()
+
+
+def _env(opts: FullStackOptions, state_dir: Path) -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(_REPO), *filter(None, [env.get("PYTHONPATH")])])
+    env["COMPANION_PREDICTOR_WEIGHTS"] = str(opts.weights)
+    env["STATE_DIRECTORY"] = str(state_dir)
+    env.setdefault("OMP_NUM_THREADS", "1")
+    return env
+
+
+async def _mission(case: Case, connect: str, opts: FullStackOptions) -> dict[str, Any]:
+    from mission import client
+
+    r = await client.takeoff(opts.takeoff_alt_m, connect=connect, timeout_s=opts.timeout_s)
+    if not r.accepted:
+        raise FullStackError(f"takeoff refused: {r.code} {r.error}")
+    rep = await client.drop(
+        case.mass_kg,
+        dob=case.dob,  # type: ignore[arg-type]
+        method=case.method,
+        connect=connect,
+        timeout_s=opts.timeout_s,
+    )
+    out = rep.model_dump(mode="json")
+    if opts.land and rep.accepted:
+        await client.land(connect=connect, timeout_s=opts.timeout_s)
+    return out
+
+
+def fly_case_full(case: Case, opts: FullStackOptions) -> CaseResult:
+    """One case (module docstring); raises :class:`FullStackError` if the stack fails."""
+    from companion.flightlog import read_flight_log
+
+    t0 = time.monotonic()
+    d = opts.work_dir / case.name
+    if d.exists():
+        shutil.rmtree(d)
+    (d / "logs").mkdir(parents=True)
+    plant = opts.plant.model_copy(
+        update={"payload_mass_kg": case.mass_kg, "seed": opts.seeds[case.mass_kg]}
+    )
+    plant = PlantConfig.model_validate(plant.model_dump())
+    plant_file = d / "plant.toml"
+    plant_file.write_text(
+        "".join(f"{k} = {_toml_value(v)}\n" for k, v in plant.model_dump(mode="json").items())
+    )
+    api, gcs = _free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_DGRAM)
+    zsitl = f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
+    listen = f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
+    method = case.method or "lifted"
+    (d / "daemon.toml").write_text(
+        f'[vehicle]\nmavlink_url = "udpin://127.0.0.1:{api}"\nautopilot = "{opts.autopilot}"\n'
+        f'[zenoh]\nconnect = ["{zsitl}"]\nlisten = ["{listen}"]\n'
+        f'[control]\nmode = "{opts.mode}"\nmethod = "{method}"\n'
+        f'design_file = "{opts.design_file.resolve()}"\n'
+        f'[log]\ndirectory = "{(d / "logs").resolve()}"\n'
+        f"[hover]\nsettle_s = {opts.settle_s!r}\nsteady_s = {opts.steady_s!r}\n"
+        f'[state]\ndirectory = "{(d / "state").resolve()}"\n'
+    )
+    state_dir = (d / "state").resolve()
+    from companion.daemon.state_store import StateStore
+
+    # the operator's confirmation after hooking the payload (docs of state_store)
+    StateStore(state_dir=state_dir, vehicle="drone1").record_attached(
+        mass_kg=case.mass_kg, source="operator"
+    )
+    env = _env(opts, opts.work_dir.resolve() / "shared-state")
+    sitl_cmd = [
+        sys.executable,
+        "-m",
+        "sitl",
+        "--autopilot",
+        opts.autopilot,
+        "--api-port",
+        str(api),
+        "--gcs-port",
+        str(gcs),
+        "--zenoh-listen",
+        zsitl,
+        "--plant",
+        str(plant_file),
+        "--events",
+        str(d / "events.jsonl"),
+    ]
+    with (d / "sitl.log").open("w") as err:
+        sitl = subprocess.Popen(
+            sitl_cmd, cwd=_REPO, env=env, stdout=subprocess.PIPE, stderr=err, text=True
+        )
+    daemon: subprocess.Popen[str] | None = None
+    try:
+        if _wait_line(sitl, "SITL ready", 30.0) is None:
+            raise FullStackError(f"{case.name}: SITL did not start; see {d / 'sitl.log'}")
+        with (d / "daemon.log").open("w") as err:
+            daemon = subprocess.Popen(
+                [sys.executable, "-m", "companion", "run", "--config", str(d / "daemon.toml")],
+                cwd=_REPO,
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=err,
+                text=True,
+            )
+        if _wait_line(daemon, "companion ready", 60.0) is None:
+            raise FullStackError(f"{case.name}: daemon did not start; see {d / 'daemon.log'}")
+        rep = asyncio.run(_mission(case, listen, opts))
+    finally:
+        if daemon is not None:
+            _stop(daemon)
+        _stop(sitl)
+    logs = sorted((d / "logs").glob("*.mcap"))
+    log_path: Path | None = None
+    trace: dict[str, npt.NDArray[np.float64]] = {}
+    if logs:
+        opts.log_dir.mkdir(parents=True, exist_ok=True)
+        log_path = opts.log_dir / f"{case.name}.mcap"
+        shutil.copyfile(logs[-1], log_path)
+        lg = read_flight_log(logs[-1])
+        trace = case_trace([m for _, m in lg.get("/dob", [])], [m for _, m in lg.get("/event", [])])
+    if not rep.get("accepted"):
+        _LOG.error("%s refused: %s %s", case.name, rep.get("code"), rep.get("error"))
+    nan = float("nan")
+
+    def val(key: str) -> float:
+        v = rep.get(key)
+        return nan if v is None else float(v)
+
+    res = CaseResult(
+        case=case,
+        l2_m=val("l2_m"),
+        max_dev_m=val("max_dev_m"),
+        ss_err_m=val("ss_err_m"),
+        log=None if log_path is None else str(log_path),
+        trace=trace,
+        wall_time_s=time.monotonic() - t0,
+    )
+    if not rep.get("accepted"):
+        res.trace["refused"] = np.array([0.0])
+        res.log = f"refused: {rep.get('code')}: {rep.get('error')}"
+    return res
+
+
+def prefill_signals(cases: list[Case], opts: FullStackOptions) -> dict[str, float]:
+    """Fill the daemons' shared learning-signal cache (``<work_dir>/shared-state``) for every
+    hybrid case with the daemon's own provider and config (what ``companion precompute``
+    does), so no daemon solves an LMI while another vehicle flies in real time. Returns the
+    seconds per ``method@mass``."""
+    from companion.daemon.config import CompanionConfig
+    from companion.predictor.cache import SignalCache
+    from companion.predictor.provider import DaemonLearningSource
+
+    times: dict[str, float] = {}
+    cache = SignalCache(opts.work_dir.resolve() / "shared-state" / "learning_signals")
+    sources: dict[str, DaemonLearningSource] = {}
+    for case in cases:
+        if case.dob != "hybrid" or case.method is None:
+            continue
+        if case.method not in sources:
+            cfg = CompanionConfig.model_validate(
+                {
+                    "control": {
+                        "mode": opts.mode,
+                        "method": case.method,
+                        "design_file": str(opts.design_file.resolve()),
+                    }
+                }
+            )
+            sources[case.method] = DaemonLearningSource(cfg, cache=cache)
+        t0 = time.monotonic()
+        sources[case.method].get(case.mass_kg, case.method)
+        times[f"{case.method}@{case.mass_kg:g}"] = time.monotonic() - t0
+    return times
+
+
+def fly_cases_full(
+    cases: list[Case], opts: FullStackOptions, *, say: Callable[[str], None] | None = None
+) -> list[CaseResult]:
+    """Fly every case, ``opts.parallel`` at a time; results in the order of ``cases``."""
+    say = say or (lambda m: _LOG.info("%s", m))
+    t0 = time.monotonic()
+    done = [0]
+    lock = threading.Lock()
+
+    def one(case: Case) -> CaseResult:
+        try:
+            res = fly_case_full(case, opts)
+        except Exception as exc:  # one failed case must not lose the others
+            _LOG.error("%s failed: %s", case.name, exc)
+            nan = float("nan")
+            res = CaseResult(case=case, l2_m=nan, max_dev_m=nan, ss_err_m=nan, log=f"failed: {exc}")
+        with lock:
+            done[0] += 1
+            say(
+                f"  full stack {done[0]}/{len(cases)}: {case.name}: l2 {res.l2_m:.4f} m, "
+                f"max {res.max_dev_m:.4f} m ({res.wall_time_s:.0f} s; "
+                f"{time.monotonic() - t0:.0f} s elapsed)"
+            )
+        return res
+
+    if any(c.dob == "hybrid" for c in cases):
+        try:
+            pre = prefill_signals(cases, opts)
+            say(f"  learning signals for the daemons: {sum(pre.values()):.1f} s")
+        except Exception as exc:  # the daemon will then compute (or refuse) on its own
+            _LOG.warning("could not pre-fill the daemons' learning-signal cache: %s", exc)
+    with ThreadPoolExecutor(max_workers=max(1, opts.parallel)) as pool:
+        return list(pool.map(one, cases))

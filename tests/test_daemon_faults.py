@@ -1,0 +1,285 @@
+"""Fault injection (issue 6): the SITL and the daemon in separate processes, faults through
+the SITL's ``sitl/<subject>/fault`` queryable, outcomes read from the SITL's side (events
+JSONL, ``sitl/<subject>/state``) and from the daemon's MCAP log.
+
+One PX4 thrust-mode flight serves the whole module, in file order: short mocap dropout,
+malformed-pose flood, 20 % packet loss (all survivable in offboard), then the faults that end
+in the autopilot holding (1 s dropout, 3 s link cut, watchdog stall), each followed by a new
+``takeoff`` (which re-enters offboard from the air), and SIGTERM last. The daemon runs with
+``NOTIFY_SOCKET`` on a test AF_UNIX socket and ``WATCHDOG_USEC`` set, and with
+``debug.allow_stall``.
+"""
+
+from __future__ import annotations
+
+import socket
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+from daemon_process import DaemonHandle, running_daemon
+from sitl_process import running_sitl
+
+pytestmark = pytest.mark.slow
+
+_WATCHDOG_USEC = 1_000_000  # pings every 0.5 s
+
+
+@dataclass
+class NotifyListener:
+    """An AF_UNIX datagram socket standing in for systemd's notify socket."""
+
+    path: Path
+    messages: list[tuple[float, str]] = field(default_factory=list)
+    _sock: socket.socket | None = None
+    _thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self._sock.bind(str(self.path))
+        self._sock.settimeout(0.2)
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        assert self._sock is not None
+        while True:
+            try:
+                data = self._sock.recv(4096)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            self.messages.append((time.monotonic(), data.decode()))
+
+    def times(self, assignment: str) -> list[float]:
+        return [t for t, m in self.messages if assignment in m.split("\n")]
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+
+
+@dataclass
+class FaultFlight:
+    d: DaemonHandle
+    notify: NotifyListener
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[FaultFlight]:
+    tmp = tmp_path_factory.mktemp("faults")
+    plant = tmp / "plant.toml"
+    plant.write_text("payload_mass_kg = 0.095\n")
+    sock_dir = Path(tempfile.mkdtemp(prefix="notify-", dir="/tmp"))  # AF_UNIX: short path
+    notify = NotifyListener(sock_dir / "notify.sock")
+    notify.start()
+    env = {"NOTIFY_SOCKET": str(notify.path), "WATCHDOG_USEC": str(_WATCHDOG_USEC)}
+    extra = "[debug]\nallow_stall = true\n[payload]\nassume_attached_on_start = true\n"
+    try:
+        with (
+            running_sitl(plant=plant) as sitl,
+            running_daemon(sitl, tmp / "daemon", extra=extra, env=env) as d,
+        ):
+            yield FaultFlight(d, notify)
+    finally:
+        notify.close()
+
+
+def _mode_events(d: DaemonHandle, since_wall_s: float = 0.0) -> list[str]:
+    return [
+        e["mode"]
+        for e in d.sitl.read_events()
+        if e.get("kind") == "mode" and e.get("wall_t_s", 0.0) >= since_wall_s
+    ]
+
+
+def _takeoff(d: DaemonHandle) -> None:
+    rc, r = d.mission("takeoff", "1.0", timeout_s=90)
+    assert rc == 0, r
+    st = d.status()
+    assert st["controlling"], st
+    assert st["flight_mode"] == "OFFBOARD", st
+    assert st["failsafe"] is None, st
+
+
+def _alt_error_m(d: DaemonHandle) -> float:
+    state = d.sitl_state()
+    return abs(-float(state["position_ned_m"][2]) - 1.0)
+
+
+def _wait(pred: Any, timeout_s: float, poll_s: float = 0.1) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(poll_s)
+    return bool(pred())
+
+
+def test_faults_ready_and_short_mocap_dropout(flight: FaultFlight) -> None:
+    """READY=1 was sent; a 0.1 s mocap dropout trips no failsafe: the daemon keeps control
+    and the vehicle stays in offboard within tolerance."""
+    d = flight.d
+    assert _wait(lambda: flight.notify.times("READY=1"), 2.0), flight.notify.messages
+    _takeoff(d)
+    t_wall = time.time()
+    d.fault({"fault": "mocap_dropout", "duration_s": 0.1})
+    time.sleep(1.5)
+    st = d.status()
+    assert st["failsafe"] is None, st
+    assert st["controlling"], st
+    assert d.sitl_state()["flight_mode"] == "offboard"
+    assert "hold" not in _mode_events(d, t_wall)
+    assert _alt_error_m(d) < 0.08
+
+
+def test_faults_malformed_pose_flood(flight: FaultFlight) -> None:
+    """2 s of garbage poses at 1 kHz: counted by reason and ignored; the vehicle keeps
+    hovering in offboard within tolerance."""
+    d = flight.d
+    before = d.status()["mocap"]["malformed_total"]
+    t_wall = time.time()
+    d.fault({"fault": "malformed_poses", "duration_s": 2.0, "rate_hz": 1000.0})
+    errors = []
+    for _ in range(8):
+        time.sleep(0.3)
+        errors.append(_alt_error_m(d))
+    time.sleep(0.5)
+    st = d.status()
+    assert st["mocap"]["malformed_total"] - before > 1000, st["mocap"]
+    assert st["failsafe"] is None, st
+    assert st["controlling"], st
+    assert st["hovering"], st
+    assert max(errors) < 0.08, errors
+    assert "hold" not in _mode_events(d, t_wall)
+
+
+def test_faults_mavlink_packet_loss_20pct(flight: FaultFlight) -> None:
+    """20 % MAVLink loss for 5 s both ways: setpoints at 100 Hz keep the autopilot's
+    offboard-loss timer (1 s) far from firing, so the vehicle stays in offboard and hovers."""
+    d = flight.d
+    t_wall = time.time()
+    d.fault({"fault": "mavlink_loss", "fraction": 0.2, "duration_s": 5.0})
+    errors = []
+    for _ in range(10):
+        time.sleep(0.5)
+        errors.append(_alt_error_m(d))
+    time.sleep(0.5)
+    assert not [
+        e
+        for e in d.sitl.read_events()
+        if e.get("kind") == "offboard_loss_failsafe" and e["wall_t_s"] >= t_wall
+    ]
+    assert "hold" not in _mode_events(d, t_wall)
+    st = d.status()
+    assert st["controlling"], st
+    assert st["failsafe"] is None, st
+    assert st["flight_mode"] == "OFFBOARD", st
+    assert max(errors) < 0.08, errors
+    links = d.sitl_state()
+    assert links["flight_mode"] == "offboard"
+
+
+def test_faults_long_mocap_dropout_failsafe(flight: FaultFlight) -> None:
+    """A 1 s mocap dropout: stale-mocap failsafe (offboard stop → hold), logged and on the
+    status API; no setpoint computed from stale data (none while no pose arrived)."""
+    d = flight.d
+    t_wall = time.time()
+    d.fault({"fault": "mocap_dropout", "duration_s": 1.0})
+    assert _wait(lambda: d.sitl_state()["flight_mode"] == "hold", 4.0)
+    st = d.status()
+    assert st["failsafe"] == "stale_mocap", st
+    assert not st["controlling"], st
+    assert "hold" in _mode_events(d, t_wall)
+    time.sleep(1.0)  # mocap is back: the daemon must not resume on its own
+    assert d.sitl_state()["flight_mode"] == "hold"
+    _takeoff(d)  # re-enter offboard from the air for the next test
+
+
+def test_faults_link_cut_3s(flight: FaultFlight) -> None:
+    """A 3 s MAVLink cut: the autopilot's offboard-loss failsafe holds the vehicle; the
+    daemon stops commanding and does not resume offboard after the link is back."""
+    d = flight.d
+    t_wall = time.time()
+    d.fault({"fault": "link_cut", "duration_s": 3.0})
+    assert _wait(
+        lambda: any(
+            e.get("kind") == "offboard_loss_failsafe" and e["wall_t_s"] >= t_wall
+            for e in d.sitl.read_events()
+        ),
+        4.0,
+    )
+    time.sleep(4.0)  # link back for ~2 s
+    st = d.status()
+    assert not st["controlling"], st
+    assert st["failsafe"] in ("offboard_lost", "link_lost", None), st
+    assert st["link_up"], st
+    assert d.sitl_state()["flight_mode"] == "hold"
+    assert "offboard" not in _mode_events(d, t_wall + 0.5), "offboard resumed"
+    _takeoff(d)
+
+
+def test_faults_watchdog_stall(flight: FaultFlight) -> None:
+    """A 1.5 s control-loop stall (debug hook): WATCHDOG=1 pings stop while stalled and
+    resume after (under systemd, WatchdogSec would restart the daemon). Meanwhile MAVSDK
+    keeps re-sending the last setpoint at 20 Hz, so the autopilot stays in offboard (its
+    offboard-loss timer is fed); the vehicle stays airborne and the loop takes over again."""
+    d = flight.d
+    r = d.query("debug_stall", {"duration_s": 1.5})
+    assert r["accepted"], r
+    t0 = time.monotonic()
+    time.sleep(3.0)
+    pings = flight.notify.times("WATCHDOG=1")
+    during = [t for t in pings if t0 + 0.6 < t < t0 + 1.4]
+    after = [t for t in pings if t > t0 + 1.6]
+    assert not during, (during, t0)
+    assert after, "pings did not resume"
+    assert [t for t in pings if t < t0], "no pings before the stall"
+    state = d.sitl_state()
+    assert -state["position_ned_m"][2] > 0.5, state["position_ned_m"]
+    st = d.status()
+    assert st["watchdog"]["pings_withheld"] >= 1, st["watchdog"]
+    if not st["controlling"]:  # the autopilot left offboard: the daemon noticed
+        assert st["failsafe"] == "offboard_lost", st
+        _takeoff(d)
+    else:
+        assert st["flight_mode"] == "OFFBOARD"
+        assert _wait(lambda: _alt_error_m(d) < 0.08, 5.0)
+
+
+def test_faults_sigterm_mid_hover(flight: FaultFlight) -> None:
+    """SIGTERM while hovering in offboard: STOPPING=1, control handed back (hold), exit 0
+    within 2 s; the log is finished and holds every failsafe of this module, and every
+    setpoint was computed from a pose that had just arrived."""
+    d = flight.d
+    t_wall = time.time()
+    dt_s = d.sigterm()
+    assert dt_s <= 2.0, dt_s
+    assert d.process.returncode == 0
+    assert flight.notify.times("STOPPING=1")
+    assert _wait(lambda: d.sitl_state()["flight_mode"] == "hold", 2.0)
+    assert "hold" in _mode_events(d, t_wall)
+    lg = d.log()
+    assert not lg.truncated
+    events = [m for _, m in lg["/event"]]
+    reasons = [e.get("reason") for e in events if e["kind"] == "failsafe"]
+    assert "stale_mocap" in reasons, reasons
+    assert any(e["kind"] == "mode" and e.get("action") == "handback" for e in events)
+    pose_t = {round(m["t_s"], 9) for _, m in lg["/pose"]}
+    sp_t = [round(m["t_s"], 9) for _, m in lg["/setpoint"]]
+    assert sp_t
+    assert all(t in pose_t for t in sp_t)
+    # No setpoint during the stale-mocap window: between the failsafe and the next takeoff.
+    fs = next(e for e in events if e["kind"] == "failsafe" and e["reason"] == "stale_mocap")
+    resumed = min(
+        e["t_s"]
+        for e in events
+        if e["kind"] == "mode" and e.get("action") == "engage" and e["t_s"] > fs["t_s"]
+    )
+    assert not [t for t in sp_t if fs["t_s"] < t < resumed]

@@ -1,0 +1,190 @@
+"""``companion experiment``: artefact reuse, identification, the table, and a reduced
+``--stack sim`` run checked against the report schema (docs/experiment-report-schema.md)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from companion.experiment.artefacts import ArtefactStore, inputs_key
+from companion.experiment.identify import ExcitationConfig, fly_excitation, identify
+from companion.experiment.table import COMPARE_NOTE, markdown_table, ratios
+from sitl.config import PlantConfig
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def test_experiment_inputs_key_is_order_free_and_exact() -> None:
+    """The key ignores mapping order and distinguishes floats that differ in the last bit."""
+    a = inputs_key({"x": 0.1, "y": [1, 2], "z": {"b": 1, "a": 2}})
+    b = inputs_key({"z": {"a": 2, "b": 1}, "y": [1, 2], "x": 0.1})
+    assert a == b
+    assert inputs_key({"x": 0.1}) != inputs_key({"x": math.nextafter(0.1, 1.0)})
+
+
+def test_experiment_artefacts_reuse_and_invalidation(tmp_path: Path) -> None:
+    """A committed step is reused for the same inputs; new inputs or a changed file redo it."""
+    store = ArtefactStore(tmp_path)
+    st = store.step("s", {"a": 1})
+    assert not st.reusable
+    (st.path / "f.txt").write_text("x")
+    st.commit({"v": 2})
+    again = store.step("s", {"a": 1})
+    assert again.reusable
+    assert again.result == {"v": 2}
+    assert not store.step("s", {"a": 2}).reusable  # inputs changed: directory emptied
+    assert not (st.path / "f.txt").exists()
+    st = store.step("s", {"a": 1})
+    (st.path / "f.txt").write_text("x")
+    st.commit()
+    (st.path / "f.txt").write_text("tampered")
+    assert not store.step("s", {"a": 1}).reusable
+
+
+def test_experiment_identify_thrust_mode() -> None:
+    """A 30 s PRBS on the thrust channel gives a P̂ with a held-out closed-loop VAF > 95 %, a
+    double-integrator-like pair of poles near 1 and the thrust→acceleration gain within 15 %."""
+    plant = PlantConfig(seed=3)
+    rec = fly_excitation(plant, config=ExcitationConfig(duration_s=30.0, seed=3))
+    idn = identify(rec)
+    assert idn.vaf_percent > 95.0
+    den = np.asarray(idn.p_hat.den)
+    num = np.asarray(idn.p_hat.num)
+    poles = np.roots(den)
+    assert np.sum(np.abs(poles - 1.0) < 0.01) >= 2
+    # high-frequency gain of the double integrator: Σb ≈ (T_max/m)·dt² per unit thrust
+    # (reference: sitl/config.py max_thrust_n / drone mass, k = 0.3 curve at u = 0.5 → f' = 1)
+    expected = plant.max_thrust_n / plant.drone_mass_kg * 0.01**2
+    assert abs(float(np.sum(num)) / expected - 1.0) < 0.15
+
+
+def _case(m: float, dob: str, method: str | None, l2: float, mx: float) -> dict[str, Any]:
+    return {
+        "mass_kg": m,
+        "dob": dob,
+        "method": method,
+        "l2_m": l2,
+        "max_dev_m": mx,
+        "ss_err_m": 0.001,
+    }
+
+
+def test_experiment_table_ratios_and_note() -> None:
+    """Ratios are hybrid/standard and standard/none, with the paper's beside; note printed."""
+    cases = [
+        _case(0.095, "none", None, 1.0, 0.1),
+        _case(0.095, "standard", None, 0.2, 0.04),
+        _case(0.095, "hybrid", "lifted", 0.05, 0.01),
+    ]
+    (row,) = ratios(cases, "lifted")
+    assert row["hybrid_over_standard_l2_m"] == pytest.approx(0.25)
+    assert row["standard_over_none_l2_m"] == pytest.approx(0.2)
+    assert row["paper_hybrid_over_standard_l2_m"] == pytest.approx(0.1468 / 0.2574)
+    report = {
+        "stack": "sim",
+        "mode": "thrust",
+        "autopilot": "px4",
+        "default_method": "lifted",
+        "seed": 0,
+        "cases": cases,
+        "ratios": [row],
+    }
+    md = markdown_table(report)
+    assert COMPARE_NOTE in md
+    assert "0.8984" in md
+    assert "0.250" in md
+
+
+def _check_schema(report: dict[str, Any]) -> None:
+    """The required part of docs/experiment-report-schema.md."""
+    for key, typ in (
+        ("schema_version", int),
+        ("stack", str),
+        ("default_method", str),
+        ("plant", dict),
+        ("design", dict),
+        ("cases", list),
+        ("ratios", list),
+        ("steps", list),
+        ("total_time_s", float),
+        ("methods", list),
+    ):
+        assert isinstance(report[key], typ), key
+    assert report["stack"] in ("full", "sim")
+    for key in ("P_hat", "M", "Q", "identification", "learning_filters"):
+        assert key in report["design"], key
+    for c in report["cases"]:
+        assert set(c) >= {"mass_kg", "dob", "method", "l2_m", "max_dev_m", "ss_err_m"}
+        assert c["dob"] in ("none", "standard", "hybrid")
+        assert (c["method"] is None) == (c["dob"] != "hybrid")
+        assert c["l2_m"] > 0
+        assert c["max_dev_m"] > 0
+    for s in report["steps"]:
+        assert set(s) >= {"step", "time_s", "reused"}
+
+
+@pytest.mark.train
+def test_experiment_sim_reduced_run_schema_and_reuse(tmp_path: Path) -> None:
+    """A reduced sim run writes the report, table, figures and logs; a second run reuses
+    steps 1–5; a new mass recomputes only the signals."""
+    pytest.importorskip("torch")
+    from companion.experiment.pipeline import ExperimentConfig, run_experiment
+
+    cfg = ExperimentConfig(
+        out_dir=tmp_path / "out",
+        json_path=tmp_path / "copy.json",
+        masses=[0.1],
+        stack="sim",
+        methods=["lifted"],
+        n_dataset=12,
+        train_iterations=30,
+        excitation=ExcitationConfig(duration_s=30.0),
+        progress=False,
+    )
+    rep = run_experiment(cfg)
+    _check_schema(rep)
+    assert json.loads((tmp_path / "copy.json").read_text())["cases"] == rep["cases"]
+    assert rep["plant"] == PlantConfig().model_dump(mode="json")
+    assert [c["dob"] for c in rep["cases"]] == ["none", "standard", "hybrid"]
+    out = tmp_path / "out"
+    for name in ("report.json", "table.md", "table.txt"):
+        assert (out / name).stat().st_size > 0
+    assert len(list((out / "logs").glob("*.mcap"))) == 3
+    assert {"fig09_bode_M_Q.png", "fig12_training.png", "fig15_learning_signals.png"} <= set(
+        rep["figures"]
+    )
+    assert all((out / "figures" / f).exists() for f in rep["figures"])
+    none, std, hyb = (c["l2_m"] for c in rep["cases"])
+    assert std < none  # even the reduced predictor keeps the standard DOB's gain
+    again = run_experiment(cfg)
+    assert [s["reused"] for s in again["steps"][:5]] == [True] * 5
+    cfg.masses = [0.12]
+    third = run_experiment(cfg)
+    assert [s["reused"] for s in third["steps"][:5]] == [True, True, True, True, False]
+    _ = hyb
+
+
+def test_experiment_schema_doc_lists_the_required_keys() -> None:
+    """The schema document names every required top-level and case key."""
+    doc = (REPO / "docs" / "experiment-report-schema.md").read_text()
+    for key in (
+        "stack",
+        "default_method",
+        "plant",
+        "design",
+        "cases",
+        "mass_kg",
+        "dob",
+        "method",
+        "l2_m",
+        "max_dev_m",
+        "ss_err_m",
+        "ratios",
+        "steps",
+    ):
+        assert f"`{key}`" in doc, key

@@ -1,0 +1,46 @@
+"""The default ``companion experiment`` run through the whole product (``@pytest.mark.slow``):
+SITL, daemon and mission client in their own processes, both masses, ≤ 10 minutes, and the
+issue's must-show conditions."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = [pytest.mark.slow, pytest.mark.train]
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.timeout(900)
+def test_experiment_full_default_run(tmp_path: Path) -> None:
+    """Fresh --out: finishes in ≤ 600 s; per mass hybrid < standard < none (l2 and max
+    deviation), a fair standard DOB (standard/none ≤ 0.35) and hybrid/standard l2 ≤ 0.5."""
+    pytest.importorskip("torch")
+    out = tmp_path / "out"
+    t0 = time.monotonic()
+    p = subprocess.run(
+        [sys.executable, "-m", "companion", "experiment", "--out", str(out), "--no-progress"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    wall = time.monotonic() - t0
+    assert p.returncode == 0, p.stderr[-4000:]
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["stack"] == "full"
+    assert wall <= 600.0, rep["steps"]
+    assert len(rep["cases"]) == 10
+    for mass, chk in rep["checks"].items():
+        assert chk["hybrid_lt_standard_lt_none_l2"], (mass, rep["cases"])
+        assert chk["hybrid_lt_standard_lt_none_max_dev"], (mass, rep["cases"])
+        assert chk["hybrid_over_standard_l2_le_0_5"], (mass, rep["ratios"])
+    for r in rep["ratios"]:
+        assert r["standard_over_none_l2_m"] <= 0.35
+    assert len(list((out / "logs").glob("*.mcap"))) == 10
