@@ -101,6 +101,9 @@ class MocapInput:
         self._accepted = 0
         self._superseded = 0
         self._latest: ReceivedPose | None = None
+        #: Arrival time (monotonic s) of the last good pose on the zenoh thread: known even
+        #: while the event loop is blocked and has not yet been handed the pose.
+        self._last_rx_s: float | None = None
         self._pending: ReceivedPose | None = None
         self._event: asyncio.Event | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -144,6 +147,7 @@ class MocapInput:
             assert pose is not None
             self._last_seq, self._last_t_us = pose.seq, pose.t_us
             self._accepted += 1
+            self._last_rx_s = t_rx_s
         loop = self._loop
         if loop is not None and not self._closed:
             with contextlib.suppress(RuntimeError):  # loop closed during shutdown
@@ -181,10 +185,12 @@ class MocapInput:
         return self._latest
 
     def age_s(self, now_s: float | None = None) -> float:
-        """Seconds since the last good pose arrived (``inf`` before the first)."""
-        if self._latest is None:
+        """Seconds since the last good pose arrived on the zenoh thread (``inf`` before the
+        first), whether or not the event loop has taken it yet."""
+        last = self._last_rx_s
+        if last is None:
             return float("inf")
-        return (time.monotonic() if now_s is None else now_s) - self._latest.t_rx_s
+        return (time.monotonic() if now_s is None else now_s) - last
 
     def stats(self) -> dict[str, Any]:
         with self._lock:

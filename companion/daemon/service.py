@@ -317,7 +317,13 @@ class CompanionService:
                 await asyncio.sleep(stall_s)
                 continue
             if rp is None:
-                if self.controlling and self.failsafe is None:
+                # Decide on the pose's age, not on the wait: after the loop was blocked (GIL,
+                # load) the timeout can fire before a pose that has just arrived is delivered.
+                if (
+                    self.controlling
+                    and self.failsafe is None
+                    and self.mocap.age_s() > timeout_s
+                ):
                     self._trigger_failsafe("stale_mocap")
                 continue
             p, t = rp.pose, rp.t_rx_s

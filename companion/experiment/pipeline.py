@@ -356,10 +356,8 @@ def _notes(cfg: ExperimentConfig) -> list[str]:
             "predictor, which the sim stack uses"
         ]
     return [
-        "sim stack: companion.simflight.fly_drop runs the standard DOB through the hover "
-        "and switches it to hybrid at the release, where ControlLaw.set_dob resets the "
-        "observer state (a thrust step of the absorbed offset d̂_a); the hybrid numbers "
-        "include that transient"
+        "sim stack: step 4's predictor; as in the daemon, the DOB is off in the hover and "
+        "enabled (deviation variables, zero state) at the release command"
     ]
 
 

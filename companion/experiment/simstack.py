@@ -79,13 +79,13 @@ def make_cases(masses: list[float], methods: list[str]) -> list[Case]:
 
 def case_trace(dob: list[dict[str, Any]], events: list[dict[str, Any]]) -> dict[str, FloatArray]:
     """``t_s`` (from the drop command), ``z_m``, ``z_ref_m``, ``d_hat_a``, ``d_hat_l``,
-    ``u_a2`` from ``/dob`` and ``/event`` message dicts, 1 s before to 8 s after the drop."""
+    ``u_a2`` from ``/dob`` and ``/event`` message dicts, 1.5 s before to 8.5 s after the drop."""
     drops = [e for e in events if e.get("kind") == "drop_command"]
     if not drops or not dob:
         return {}
     t0 = float(drops[0]["t_s"])
     t = np.array([float(m["t_s"]) for m in dob]) - t0
-    keep = (t >= -1.0) & (t <= 8.0)
+    keep = (t >= -1.5) & (t <= 8.5)
     out = {"t_s": t[keep]}
     for name in ("z_m", "z_ref_m", "d_hat_a", "d_hat_l", "d_hat_o", "u_a2"):
         out[name] = np.array([float(m.get(name) or 0.0) for m in dob])[keep]

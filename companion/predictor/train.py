@@ -10,6 +10,15 @@
 
 The targets are the labels divided by ``output_scale`` (max |label| over the training set) so
 the network regresses values in [-1, 1]; the exported weights carry the scale.
+
+Sequence length. The label window is 7.7 s at 100 Hz = 770 samples. The default runs the LSTM
+on every 10th sample (77 steps at 10 Hz, ``decimation=10``; the numpy inference interpolates
+linearly back to 100 Hz). Measured on the 85-drop SITL dataset, hidden 32, 1000 iterations, 2
+CPU threads: decimation 10 — 5–18 s, validation RMSE 8.1e-4, held-out relative error
+1.6–8.8 %; full rate (770 steps) — 178–255 s, validation RMSE 1.6e-3, held-out 4.1–9.1 %
+(slower and not yet converged at 1000 iterations: a constant input must drive 770 recurrent
+steps). ``torch.set_flush_denormal(True)`` matters: saturated gates otherwise produce denormal
+floats that made full-rate iterations ~10× slower late in training.
 """
 
 from __future__ import annotations
@@ -50,7 +59,7 @@ class TrainConfig:
     """
 
     hidden_size: int = 32
-    iterations: int = 400
+    iterations: int = 1000
     learning_rate: float = 0.01
     grad_clip_norm: float = 1.0
     val_fraction: float = 0.2

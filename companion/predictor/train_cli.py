@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the sub-command's options."""
     parser.add_argument("--dataset", type=Path, required=True, help="dataset directory")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
-    parser.add_argument("--iterations", type=int, default=400, help="full-batch Adam steps")
+    parser.add_argument("--iterations", type=int, default=1000, help="full-batch Adam steps")
     parser.add_argument("--seed", type=int, default=0, help="split and initialisation seed")
     parser.add_argument("--hidden", type=int, default=32, help="LSTM hidden size")
     parser.add_argument(
