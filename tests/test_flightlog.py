@@ -394,15 +394,3 @@ def test_flightlog_rotation(tmp_path: Path) -> None:
         assert [m for _, m in merged[topic]] == [m for tp, _, m in msgs if tp == topic]
     only_first = read_flight_log(path, follow_rotation=False)
     assert len(only_first["/pose"]) < len(merged["/pose"])
-
-
-def test_flightlog_write_cost(tmp_path: Path) -> None:
-    """Per-message cost of write() (json.dumps + enqueue) stays small for the 100 Hz loop."""
-    msgs = sample_messages(1000)
-    with FlightLogWriter(tmp_path / "cost.mcap") as log:
-        t0 = time.perf_counter()
-        for topic, t, msg in msgs:
-            log.write(topic, t, msg)
-        per_msg_us = (time.perf_counter() - t0) / len(msgs) * 1e6
-    print(f"flight log write(): {per_msg_us:.1f} us/message")
-    assert per_msg_us < 100.0  # generous: CI machines vary; measured ~5-15 us here

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -67,20 +65,17 @@ def test_learning_lifted_norm_is_one_and_cross_checked() -> None:
     assert lifted_norms(des._G, des._cho)[1] < 0.5
 
 
-def test_learning_lifted_770_samples_is_fast() -> None:
-    """The 770-sample lifted design (factorisation + one signal) takes well under 0.5 s.
+def test_learning_lifted_770_samples_covers_the_window() -> None:
+    """The lifted design spans the whole 7.7 s record (770 samples) and returns one d_l per sample.
 
-    Best of three runs, so a busy CI host does not make it flaky.
+    Its speed (target ≤ 0.5 s) is measured by benchmarks/bench_design.py, not asserted here.
     """
     pre = paper_preset()
-    times = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        des = design_learning_filter("lifted", pre.F, dt_s=pre.dt_s, norms=False)
-        des.learning_signal(np.ones(770))
-        times.append(time.perf_counter() - t0)
-    assert min(times) < 0.5
+    des = design_learning_filter("lifted", pre.F, dt_s=pre.dt_s, norms=False)
+    d_l = des.learning_signal(np.ones(770))
     assert des.horizon == 770
+    assert d_l.shape == (770,)
+    assert np.all(np.isfinite(d_l))
 
 
 def test_learning_rejects_unknown_method() -> None:
