@@ -5,11 +5,13 @@ One call to :func:`fly_drop` does what the daemon does on a real drone, with the
 
 1. arm, NAV_TAKEOFF to ``hover_alt_m`` (PX4 hold), wait ``takeoff_s``;
 2. engage the :class:`~companion.daemon.control_law.ControlLaw` bumplessly at the current pose
-   (DOB off), stream setpoints for 0.3 s, switch to offboard and hover ``settle_s`` on the
-   baseline controller alone — as the daemon does: its DOB is off until the drop;
+   with the flight's DOB setting ``dob`` active (deviation variables, zero state), stream
+   setpoints for 0.3 s, switch to offboard and hover ``settle_s`` — as the daemon does: the DOB
+   configured for the drop runs from offboard entry, so it has absorbed the hover's offset
+   before the release (the hybrid DOB hovers as the standard one: d̂_l = 0 until the drop);
 3. send the release (``DO_GRIPPER`` release, as the daemon's default ``gripper`` method) and, in
-   the same sample, :meth:`ControlLaw.begin_drop`, which switches the flight's DOB setting on
-   (``dob``, bumplessly from zero state) and starts d̂_l at the next sample (Algorithm 1);
+   the same sample, :meth:`ControlLaw.begin_drop`, which keeps the observer state and loads and
+   starts d̂_l at the next sample (Algorithm 1);
 4. record ``record_s`` after the drop command.
 
 Per mocap pose (100 Hz, with the SITL's noise and latency) the control law is stepped and the
@@ -236,7 +238,7 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
             poses = v.mocap_poses()
             if not controlling and t >= t_engage and poses:
                 p = poses[-1]
-                law.set_dob("none")
+                law.set_dob(cfg.dob)  # the drop's DOB hovers too (engage starts it at 0)
                 law.set_reference(z_ref_m=cfg.hover_alt_m, x_m=p.x_m, y_m=p.y_m, yaw_deg=0.0)
                 law.engage(z_m=p.z_m, xy_m=(p.x_m, p.y_m), thrust_norm=hover)
                 controlling = True

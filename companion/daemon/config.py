@@ -35,6 +35,7 @@ __all__ = [
     "LimitsConfig",
     "LogConfig",
     "PayloadConfig",
+    "PredictorConfig",
     "ReleaseConfig",
     "StateConfig",
     "VehicleConfig",
@@ -195,6 +196,17 @@ class DebugConfig(_Model):
     allow_stall: bool = False
 
 
+class PredictorConfig(_Model):
+    """The hybrid DOB's learning-signal predictor (``companion.predictor.provider``)."""
+
+    #: Predictor weights (``.npz`` of ``companion train``); ``None``: the weights shipped in
+    #: the package. A relative path is relative to the config file.
+    weights: Path | None = None
+    #: Learning-signal cache directory; ``None``: ``$STATE_DIRECTORY/learning_signals``, else
+    #: ``$XDG_CACHE_HOME/companion/learning_signals`` (``~/.cache/companion/...``).
+    cache_dir: Path | None = None
+
+
 class AuthConfig(_Model):
     #: Per-vehicle token file (mode 0600, service user). ``None`` = no token check
     #: (loopback development only).
@@ -214,6 +226,7 @@ class CompanionConfig(_Model):
     log: LogConfig = LogConfig()
     auth: AuthConfig = AuthConfig()
     state: StateConfig = StateConfig()
+    predictor: PredictorConfig = PredictorConfig()
     debug: DebugConfig = DebugConfig()
 
     @property
@@ -275,6 +288,13 @@ def load_config(path: str | Path | None) -> CompanionConfig:
         cfg = cfg.model_copy(
             update={"control": cfg.control.model_copy(update={"design_file": design})}
         )
+    rel = {
+        k: (p.parent / v).resolve()
+        for k, v in (("weights", cfg.predictor.weights), ("cache_dir", cfg.predictor.cache_dir))
+        if v is not None and not v.is_absolute()
+    }
+    if rel:
+        cfg = cfg.model_copy(update={"predictor": cfg.predictor.model_copy(update=rel)})
     if not math.isfinite(cfg.payload.capacity_kg):
         raise ConfigError(f"invalid config {p}: payload.capacity_kg must be finite")
     return cfg

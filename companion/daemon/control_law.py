@@ -14,9 +14,11 @@ Signals per actuation mode (docs/ARCHITECTURE.md, "Signals of the DOB"):
 
 The DOB runs in deviation variables about the operating point at the instant it is enabled
 (``z − z_op``, ``u − u_op``) from a zero state, so enabling it in a steady hover is bumpless:
-d̂ starts at exactly 0 and the command is continuous. The hybrid DOB's learning signal d̂_l is
-loaded before the release and starts at the sample after :meth:`ControlLaw.begin_drop`, which
-the daemon calls at the instant the release command is sent (the paper's Algorithm 1).
+d̂ starts at exactly 0 and the command is continuous. Standard and hybrid share one observer
+(same M and Q): switching between them keeps its state, so the DOB that hovered is the one
+that flies the drop. The hybrid DOB's learning signal d̂_l is loaded at the release and starts
+at the sample after :meth:`ControlLaw.begin_drop`, which the daemon calls at the instant the
+release command is sent (the paper's Algorithm 1).
 """
 
 from __future__ import annotations
@@ -258,11 +260,21 @@ class ControlLaw:
             self._enable_dob(z_m)
 
     def set_dob(self, dob: DobMode) -> None:
-        """Switch the DOB setting; enabling it is bumpless (deviation variables, zero state)."""
+        """Switch the DOB setting, bumplessly.
+
+        ``none`` → ``standard``/``hybrid`` starts the observer in deviation variables from a
+        zero state (d̂ = 0, the command continuous). ``standard`` ↔ ``hybrid`` keeps the
+        observer running as it is (same M, Q and state, so the offset it has absorbed stays
+        in the command): the hybrid DOB only adds d̂_l, which :meth:`begin_drop` loads and
+        starts; going back to ``standard`` stops d̂_l. ``none`` switches the observer off.
+        """
         if dob == self.dob_mode:
             return
+        was = self.dob_mode
         self.dob_mode = dob
-        if dob != "none":
+        if dob != "hybrid":
+            self._dob.stop_learning_signal()
+        if was == "none" and dob != "none":
             self._enable_dob(self._last_z if self._last_z is not None else self.z_ref_m)
 
     def _enable_dob(self, z_m: float) -> None:
@@ -274,9 +286,10 @@ class ControlLaw:
     def begin_drop(
         self, d_l: Sequence[float] | NDArray[np.float64] | None, dob: DobMode, t_s: float
     ) -> None:
-        """Call at the instant the release command is sent: switches the DOB setting, loads
-        and starts the hybrid learning signal ``d_l`` (DOB-channel units, one per sample) and
-        opens the drop window."""
+        """Call at the instant the release command is sent: switches the DOB setting (see
+        :meth:`set_dob`: from the standard DOB running in the hover the observer state is
+        kept), loads and starts the hybrid learning signal ``d_l`` (DOB-channel units, one
+        per sample, from the next sample on) and opens the drop window."""
         if dob == "hybrid" and d_l is None:
             raise ValueError("the hybrid DOB needs a learning signal")
         self.set_dob(dob)

@@ -477,7 +477,9 @@ class CompanionService:
         assert rp is not None
         p = rp.pose
         _, _, _, _, _, yaw = pose_to_ned(p)
-        self.law.set_dob("none")
+        # The configured DOB (control.dob) runs from offboard entry, as the drop will fly it:
+        # engage() starts it at zero state, and a hybrid drop keeps its state (begin_drop).
+        self.law.set_dob(self.config.control.dob)
         self.law.set_reference(z_ref_m=z_ref_m, x_m=p.x_m, y_m=p.y_m, yaw_deg=math.degrees(yaw))
         # Bumpless: start the altitude integrator from the thrust the autopilot is commanding
         # right now (its ATTITUDE_TARGET), not from MPC_THR_HOVER (which ignores the payload).

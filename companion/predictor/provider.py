@@ -1,11 +1,15 @@
-"""The daemon's learning-signal source (``companion run`` looks up ``provider_for_daemon``).
+"""The daemon's learning-signal source (``companion run`` calls ``provider_for_daemon``).
 
 :class:`DaemonLearningSource` implements the daemon's ``LearningSignalSource`` protocol
 (``get(mass_kg, method) -> d_l``, see ``companion/daemon/drop.py``) on top of one
 :class:`~companion.predictor.signals.LearningSignalProvider` per learning-filter method, all
-sharing the shipped predictor and the on-disk cache. The DOB design is the daemon's for its
-mode (``design_for_mode``) with the hover thrust in :attr:`DaemonLearningSource.hover_thrust`
-(the config's fallback until the service sets the autopilot's value). Torch is never imported.
+sharing one predictor and the on-disk cache: the config's ``[predictor]`` section
+(``weights``, default the shipped weights; ``cache_dir``, default
+:func:`~companion.predictor.cache.default_cache_dir`). The DOB design is the daemon's for its
+mode (``design_for_mode``) with the hover thrust in :attr:`DaemonLearningSource.hover_thrust`;
+the service calls :meth:`DaemonLearningSource.bind` with the design its control law runs and
+the autopilot's hover thrust it read, so the learning signal is designed for that very loop.
+Torch is never imported.
 """
 
 from __future__ import annotations
@@ -53,9 +57,11 @@ def signal_design_for_config(
 class DaemonLearningSource:
     """``get(mass_kg, method) -> d_l`` for the daemon; thread-safe (runs in an executor).
 
-    config: the daemon config. predictor: default the shipped weights. cache: default the
-    XDG/systemd cache directory. hover_thrust: normalised 0..1 (default: the config's
-    ``vehicle.fallback_hover_thrust``); setting it rebuilds the designs.
+    config: the daemon config. predictor: default ``weights_path``, else the config's
+    ``predictor.weights``, else the shipped weights. cache: default the config's
+    ``predictor.cache_dir``, else the XDG/systemd cache directory. hover_thrust: normalised
+    0..1 (default: the config's ``vehicle.fallback_hover_thrust``); setting it rebuilds the
+    designs.
     """
 
     def __init__(
@@ -68,11 +74,23 @@ class DaemonLearningSource:
         weights_path: Path | None = None,
     ) -> None:
         self.config = config
-        self.predictor = predictor or Predictor.load(weights_path)
-        self.cache = cache if cache is not None else SignalCache()
+        pcfg = getattr(config, "predictor", None)
+        weights = weights_path or getattr(pcfg, "weights", None)
+        self.predictor = predictor or Predictor.load(weights)
+        cache_dir = getattr(pcfg, "cache_dir", None)
+        self.cache = cache if cache is not None else SignalCache(cache_dir)
         self._hover = float(hover_thrust or config.vehicle.fallback_hover_thrust)
+        self._design: Any = None
         self._providers: dict[str, LearningSignalProvider] = {}
         self._lock = threading.Lock()
+
+    def bind(self, design: Any, hover_thrust: float) -> None:
+        """Use the control law's DOB design (a :class:`~companion.daemon.dob_design.DobDesign`)
+        and the autopilot's hover thrust (normalised) the service read; called by the service
+        once both are known. Rebuilds the designs."""
+        with self._lock:
+            self._design, self._hover = design, float(hover_thrust)
+            self._providers.clear()
 
     @property
     def hover_thrust(self) -> float:
@@ -91,9 +109,20 @@ class DaemonLearningSource:
         meth = method or self.config.control.method
         with self._lock:
             if meth not in self._providers:
-                design = signal_design_for_config(
-                    self.config, hover_thrust=self._hover, method=meth
-                )
+                if self._design is not None:
+                    cfg = self.config
+                    design = SignalDesign.for_daemon(
+                        self._design,
+                        hover_thrust=self._hover,
+                        thrust_min=cfg.limits.thrust_min,
+                        thrust_max=cfg.limits.thrust_max,
+                        method=meth,
+                        n_steps=round(cfg.payload.window_s / self._design.dt_s),
+                    )
+                else:
+                    design = signal_design_for_config(
+                        self.config, hover_thrust=self._hover, method=meth
+                    )
                 self._providers[meth] = LearningSignalProvider(design, self.predictor, self.cache)
             return self._providers[meth]
 
@@ -106,5 +135,6 @@ class DaemonLearningSource:
 
 
 def provider_for_daemon(config: Any) -> DaemonLearningSource:
-    """Factory ``companion.daemon.run_cli.learning_source`` calls."""
+    """Factory ``companion.daemon.run_cli.learning_source`` calls: weights and cache from the
+    config's ``[predictor]`` section."""
     return DaemonLearningSource(config)
