@@ -13,16 +13,12 @@ import asyncio
 import logging
 import signal
 from pathlib import Path
-from typing import Any
-
-import numpy as np
-from numpy.typing import NDArray
 
 from companion.daemon.config import CompanionConfig, load_config
 from companion.daemon.drop import LearningSignalSource
 from companion.errors import CompanionError
 
-__all__ = ["PredictorLearningSource", "add_arguments", "learning_source", "main_async", "run"]
+__all__ = ["add_arguments", "learning_source", "main_async", "run"]
 
 log = logging.getLogger(__name__)
 
@@ -31,55 +27,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, default=None, help="TOML config (default: SITL)")
 
 
-class PredictorLearningSource:
-    """The hybrid DOB's learning signals from the predictor (torch-free numpy inference) and
-    ``companion.predictor.signals.LearningSignalProvider`` with its on-disk cache, one
-    provider per learning-filter method. :meth:`bind` is called by the service once the DOB
-    design is known (it depends on the autopilot's hover thrust)."""
-
-    def __init__(self, cfg: CompanionConfig, predictor: Any) -> None:
-        self._cfg = cfg
-        self._predictor = predictor
-        self._design: Any = None
-        self._hover = 0.5
-        self._providers: dict[str, Any] = {}
-
-    def bind(self, design: Any, hover_thrust: float) -> None:
-        self._design, self._hover, self._providers = design, hover_thrust, {}
-
-    def get(self, mass_kg: float, method: str) -> NDArray[np.float64]:
-        from companion.predictor.cache import SignalCache
-        from companion.predictor.signals import LearningSignalProvider, SignalDesign
-
-        if self._design is None:
-            raise RuntimeError("learning source not bound to a DOB design")
-        prov = self._providers.get(method)
-        if prov is None:
-            lim = self._cfg.limits
-            design = SignalDesign.for_daemon(
-                self._design,
-                hover_thrust=self._hover,
-                thrust_min=lim.thrust_min,
-                thrust_max=lim.thrust_max,
-                method=method,
-                n_steps=round(self._cfg.payload.window_s / self._design.dt_s),
-            )
-            prov = LearningSignalProvider(design, self._predictor, SignalCache())
-            self._providers[method] = prov
-        return np.asarray(prov.get(mass_kg).d_l, dtype=float)
-
-
 def learning_source(cfg: CompanionConfig) -> LearningSignalSource | None:
-    """The predictor-backed learning-signal source, or ``None`` (hybrid drops then refused)
-    if the predictor or its weights are unavailable. Never imports torch."""
+    """The predictor-backed learning-signal source
+    (:func:`companion.predictor.provider.provider_for_daemon`: weights and cache from the
+    config's ``[predictor]`` section), or ``None`` (hybrid drops then refused) if the
+    predictor or its weights are unavailable. Never imports torch. The service binds it to
+    its DOB design and the autopilot's hover thrust."""
     try:
-        from companion.predictor.inference import Predictor
+        from companion.predictor.provider import provider_for_daemon
 
-        predictor = Predictor.load()
+        return provider_for_daemon(cfg)
     except Exception as exc:
         log.warning("no learning-signal predictor (%s); hybrid drops will be refused", exc)
         return None
-    return PredictorLearningSource(cfg, predictor)
 
 
 async def main_async(cfg: CompanionConfig, stop: asyncio.Event | None = None) -> None:

@@ -16,14 +16,16 @@ from __future__ import annotations
 
 import threading
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
 from companion.predictor.cache import SignalCache
 from companion.predictor.inference import Predictor
-from companion.predictor.signals import LearningSignalProvider, SignalDesign
+
+if TYPE_CHECKING:  # signals pulls in the learning-filter design (scipy, cvxpy): lazily
+    from companion.predictor.signals import LearningSignalProvider, SignalDesign
 
 __all__ = ["DaemonLearningSource", "provider_for_daemon", "signal_design_for_config"]
 
@@ -34,6 +36,7 @@ def signal_design_for_config(
     """The :class:`SignalDesign` the daemon's ControlLaw runs with for ``cfg``
     (a :class:`~companion.daemon.config.CompanionConfig`)."""
     from companion.daemon.dob_design import design_for_mode
+    from companion.predictor.signals import SignalDesign
 
     c = cfg.control
     design = design_for_mode(
@@ -106,6 +109,8 @@ class DaemonLearningSource:
 
     def provider(self, method: str | None = None) -> LearningSignalProvider:
         """The provider of ``method`` (default: the config's)."""
+        from companion.predictor.signals import LearningSignalProvider, SignalDesign
+
         meth = method or self.config.control.method
         with self._lock:
             if meth not in self._providers:
