@@ -89,7 +89,9 @@ def encode_pose(pose: Pose) -> bytes:
 def decode_pose(payload: bytes | bytearray | memoryview) -> Pose:
     """Parse and validate one record; raise :class:`MalformedPoseError` on any defect."""
     if len(payload) != POSE_RECORD_SIZE_B:
-        raise MalformedPoseError(f"pose record is {len(payload)} bytes, expected {POSE_RECORD_SIZE_B}")
+        raise MalformedPoseError(
+            f"pose record is {len(payload)} bytes, expected {POSE_RECORD_SIZE_B}"
+        )
     magic, version, flags, seq, t_us, x, y, z, qw, qx, qy, qz = _STRUCT.unpack(payload)
     if magic != POSE_MAGIC:
         raise MalformedPoseError(f"bad magic {magic!r}")
