@@ -21,15 +21,17 @@ The metrics are the daemon's own reply; the trace for the figures is read back f
 daemon's MCAP log. ``parallel`` cases run at once, each on its own ports (2 on this 2-core
 machine keeps every 100 Hz loop on time).
 
+Each case's daemon runs its case's DOB setting (``control.dob``) from offboard entry, through
+the hover and the drop, as an operator would configure it: the hybrid DOB hovers as the
+standard one (same M, Q) and at the release keeps its state and starts d̂_l.
+
 The hybrid DOB's learning signal comes from the daemon's own provider
-(:mod:`companion.predictor.provider`) with the experiment's design file. Its cache is the
-run's ``<work_dir>/shared-state/learning_signals`` (``STATE_DIRECTORY`` of the daemons), filled
-before the flights by :func:`prefill_signals`. The provider loads the predictor weights
-shipped in the package — the daemon config has no key for another weights file — so the
-full stack's hybrid runs with the shipped predictor, not step 4's (``--stack sim`` uses
-step 4's); ``COMPANION_PREDICTOR_WEIGHTS`` is set to step 4's weights for a provider that
-reads it. Without a provider the daemon refuses hybrid drops (``unsupported``) and the case is
-reported with that refusal.
+(:mod:`companion.predictor.provider`) with the experiment's design file and step 4's predictor
+(the config's ``predictor.weights``). Its cache is the run's
+``<work_dir>/shared-state/learning_signals`` (``predictor.cache_dir`` of every daemon), filled
+before the flights by :func:`prefill_signals` with the same design, predictor and the SITL's
+hover thrust (what the daemon reads from the autopilot), so the keys match. Without a provider
+the daemon refuses hybrid drops (``unsupported``) and the case is reported with that refusal.
 """
 
 from __future__ import annotations
@@ -69,7 +71,9 @@ class FullStackError(RuntimeError):
 @dataclass(frozen=True, slots=True)
 class FullStackOptions:
     """design_file: the daemon design JSON. plant: base plant (payload and seed set per case).
-    seeds: plant seed per mass. weights: predictor ``.npz``. work_dir: per-case files.
+    seeds: plant seed per mass. weights: predictor ``.npz`` (the daemons'
+    ``predictor.weights``). hover_thrust: the SITL's ``MPC_THR_HOVER`` (normalised; what the
+    daemons read, used to pre-fill their cache). work_dir: per-case files.
     log_dir: where the case logs are copied. parallel: cases at a time. land: land after the
     drop. takeoff_alt_m: m. timeout_s: per mission command, s. settle_s, steady_s: the
     daemon's ``hover.settle_s`` / ``hover.steady_s`` (s): the hover after offboard entry must
@@ -84,6 +88,7 @@ class FullStackOptions:
     weights: Path
     work_dir: Path
     log_dir: Path
+    hover_thrust: float = 0.5
     parallel: int = 2
     signals: dict[str, npt.NDArray[np.float64]] | None = None
     land: bool = False
@@ -135,13 +140,16 @@ def _stop(proc: subprocess.Popen[str], timeout_s: float = 10.0) -> None:
         proc.stdout.close()
 
 
-def _env(opts: FullStackOptions, state_dir: Path) -> dict[str, str]:
+def _env() -> dict[str, str]:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(_REPO), *filter(None, [env.get("PYTHONPATH")])])
-    env["COMPANION_PREDICTOR_WEIGHTS"] = str(opts.weights)
-    env["STATE_DIRECTORY"] = str(state_dir)
     env.setdefault("OMP_NUM_THREADS", "1")
     return env
+
+
+def _cache_dir(opts: FullStackOptions) -> Path:
+    """The learning-signal cache all daemons of the run share."""
+    return opts.work_dir.resolve() / "shared-state" / "learning_signals"
 
 
 async def _mission(case: Case, connect: str, opts: FullStackOptions) -> dict[str, Any]:
@@ -187,8 +195,10 @@ def fly_case_full(case: Case, opts: FullStackOptions) -> CaseResult:
     (d / "daemon.toml").write_text(
         f'[vehicle]\nmavlink_url = "udpin://127.0.0.1:{api}"\nautopilot = "{opts.autopilot}"\n'
         f'[zenoh]\nconnect = ["{zsitl}"]\nlisten = ["{listen}"]\n'
-        f'[control]\nmode = "{opts.mode}"\nmethod = "{method}"\n'
+        f'[control]\nmode = "{opts.mode}"\nmethod = "{method}"\ndob = "{case.dob}"\n'
         f'design_file = "{opts.design_file.resolve()}"\n'
+        f'[predictor]\nweights = "{opts.weights.resolve()}"\n'
+        f'cache_dir = "{_cache_dir(opts)}"\n'
         f'[log]\ndirectory = "{(d / "logs").resolve()}"\n'
         f"[hover]\nsettle_s = {opts.settle_s!r}\nsteady_s = {opts.steady_s!r}\n"
         f'[state]\ndirectory = "{(d / "state").resolve()}"\n'
@@ -200,7 +210,7 @@ def fly_case_full(case: Case, opts: FullStackOptions) -> CaseResult:
     StateStore(state_dir=state_dir, vehicle="drone1").record_attached(
         mass_kg=case.mass_kg, source="operator"
     )
-    env = _env(opts, opts.work_dir.resolve() / "shared-state")
+    env = _env()
     sitl_cmd = [
         sys.executable,
         "-m",
@@ -284,7 +294,7 @@ def prefill_signals(cases: list[Case], opts: FullStackOptions) -> dict[str, floa
     from companion.predictor.provider import DaemonLearningSource
 
     times: dict[str, float] = {}
-    cache = SignalCache(opts.work_dir.resolve() / "shared-state" / "learning_signals")
+    cache = SignalCache(_cache_dir(opts))
     sources: dict[str, DaemonLearningSource] = {}
     for case in cases:
         if case.dob != "hybrid" or case.method is None:
@@ -296,10 +306,13 @@ def prefill_signals(cases: list[Case], opts: FullStackOptions) -> dict[str, floa
                         "mode": opts.mode,
                         "method": case.method,
                         "design_file": str(opts.design_file.resolve()),
-                    }
+                    },
+                    "predictor": {"weights": str(opts.weights.resolve())},
                 }
             )
-            sources[case.method] = DaemonLearningSource(cfg, cache=cache)
+            sources[case.method] = DaemonLearningSource(
+                cfg, cache=cache, hover_thrust=opts.hover_thrust
+            )
         t0 = time.monotonic()
         sources[case.method].get(case.mass_kg, case.method)
         times[f"{case.method}@{case.mass_kg:g}"] = time.monotonic() - t0

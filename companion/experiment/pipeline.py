@@ -267,6 +267,7 @@ def run_experiment(
                 mode=cfg.mode,
                 autopilot=cfg.autopilot,
                 weights=weights,
+                hover_thrust=hover,
                 work_dir=out / "fullstack",
                 log_dir=log_dir,
                 parallel=cfg.parallel_flights,
