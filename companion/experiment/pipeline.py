@@ -53,7 +53,7 @@ __all__ = ["SCHEMA_VERSION", "ExperimentConfig", "case_seeds", "run_experiment"]
 _LOG = logging.getLogger(__name__)
 SCHEMA_VERSION = 1
 #: Bumped when a step's code changes what it produces (part of every artefact key).
-PIPELINE_VERSION = 1
+PIPELINE_VERSION = 2  # 2: the DOB runs through the hover (dataset flights)
 
 
 @dataclass(slots=True)
@@ -349,17 +349,17 @@ def run_experiment(
 
 
 def _notes(cfg: ExperimentConfig) -> list[str]:
+    dob = (
+        "the DOB of each case runs from offboard entry through the hover and the drop (the "
+        "hybrid DOB hovers as the standard one and, at the release command, keeps its state "
+        "and starts d_l)"
+    )
     if cfg.stack == "full":
         return [
-            "full stack: the daemon's learning-signal provider loads the predictor "
-            "weights shipped in the package (companion/predictor/weights/predictor.npz; the "
-            "daemon config has no weights key), with this run's design file — not step 4's "
-            "predictor, which the sim stack uses"
+            f"full stack: {dob}; the daemons' learning-signal provider uses step 4's predictor "
+            "(config predictor.weights) and this run's design file"
         ]
-    return [
-        "sim stack: step 4's predictor; as in the daemon, the DOB is off in the hover and "
-        "enabled (deviation variables, zero state) at the release command"
-    ]
+    return [f"sim stack: {dob}; step 4's predictor"]
 
 
 def _checks(cases: list[dict[str, Any]], default_method: str) -> dict[str, Any]:
