@@ -116,6 +116,33 @@ def test_control_law_hybrid_learning_signal_starts_at_release() -> None:
         law.begin_drop(None, "hybrid", 1.0)
 
 
+
+def test_control_law_standard_to_hybrid_keeps_observer_state() -> None:
+    """Standard → hybrid at the release keeps the observer (its absorbed offset stays in the
+    command, no step); only d̂_l is added. Hybrid → standard stops d̂_l, state kept."""
+    cfg = load_config(None)
+    law = ControlLaw(cfg, builtin_thrust_design(hover_thrust=0.5), hover_thrust=0.5)
+    law.set_reference(z_ref_m=1.0, x_m=0.0, y_m=0.0, yaw_deg=0.0)
+    plant = _ThrustPlant(hover=0.53)  # hover thrust 0.53: an offset the DOB absorbs
+    law.set_dob("standard")
+    law.engage(z_m=1.0, xy_m=(0.0, 0.0))
+    outs = []
+    for k in range(800):
+        out = law.step(plant.z, (0.0, 0.0), k * DT)
+        outs.append(out)
+        if k == 600:
+            law.begin_drop(np.zeros(50), "hybrid", k * DT)
+        if k == 620:
+            law.set_dob("standard")
+        plant.step(out.setpoint.thrust_norm)
+    d_a = np.array([o.dob.d_hat_a for o in outs])
+    thrust = np.array([o.setpoint.thrust_norm for o in outs])
+    assert abs(d_a[600]) > 0.005  # the offset absorbed in the hover
+    assert np.max(np.abs(np.diff(d_a[595:640]))) < 1e-3
+    assert np.max(np.abs(np.diff(thrust[595:640]))) < 1e-3
+    assert [o.dob.dob for o in outs[600:603]] == ["standard", "hybrid", "hybrid"]
+    assert law.dob_mode == "standard"
+
 def test_control_law_position_mode_shifts_z_setpoint() -> None:
     """Position mode: u_a1 = z_ref, the NED z setpoint is −(z_ref − d̂_a), xy held."""
     cfg = CompanionConfig(control=ControlConfig(mode="position"))

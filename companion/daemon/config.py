@@ -83,7 +83,9 @@ class ControlConfig(_Model):
     #: DOB setting used by a drop request that names none.
     dob: DobMode = "standard"
     #: Learning-filter method for the hybrid DOB's learning signal.
-    method: Literal["paper", "weighted", "lifted"] = "paper"
+    #: ``lifted`` is the default: ``paper`` is problem (27) as printed, whose optimum is L = 0
+    #: (the hybrid then equals the standard DOB; see ``companion design``).
+    method: Literal["paper", "weighted", "lifted"] = "lifted"
     #: JSON design file (P̂, M, Q per mode) written by the experiment; ``None`` = built-in.
     design_file: Path | None = None
     sample_time_s: float = Field(0.01, gt=0.0, le=0.1)
