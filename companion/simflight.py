@@ -9,9 +9,10 @@ One call to :func:`fly_drop` does what the daemon does on a real drone, with the
    setpoints for 0.3 s, switch to offboard and hover ``settle_s`` — as the daemon does: the DOB
    configured for the drop runs from offboard entry, so it has absorbed the hover's offset
    before the release (the hybrid DOB hovers as the standard one: d̂_l = 0 until the drop);
-3. send the release (``DO_GRIPPER`` release, as the daemon's default ``gripper`` method) and, in
-   the same sample, :meth:`ControlLaw.begin_drop`, which keeps the observer state and loads and
-   starts d̂_l at the next sample (Algorithm 1);
+3. at a sample instant, before that sample's control step, send the release (``DO_GRIPPER``, as
+   the daemon's default ``gripper`` method) and call :meth:`ControlLaw.begin_drop`, which keeps
+   the observer state and loads d̂_l; d̂_l plays from that very sample, the labels' k = 0
+   (Algorithm 1);
 4. record ``record_s`` after the drop command.
 
 Per mocap pose (100 Hz, with the SITL's noise and latency) the control law is stepped and the
@@ -235,12 +236,37 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
                             "ack": {"command": cmd, "result": result},
                         },
                     )
+            if t >= drop_at:
+                # Algorithm 1: the release is commanded at sample k0 and d̂_l plays from that
+                # very sample — the one the labels index as k = 0 (the first DOB sample at or
+                # after the drop_command event), as the daemon does in its control loop.
+                drop_at = math.inf
+                r = v.handle_command_long(mav.MAV_CMD_DO_GRIPPER, [1, 0, 0, 0, 0, 0, 0])
+                law.begin_drop(cfg.d_l, cfg.dob, t)
+                flight.t_drop_s = t
+                rec.write(
+                    "/event",
+                    t,
+                    {
+                        "kind": "drop_command",
+                        "mass_kg": cfg.mass_kg,
+                        "dob": cfg.dob,
+                        "method": cfg.method,
+                        "release": "gripper",
+                        "d_l_samples": 0 if cfg.d_l is None else int(np.size(cfg.d_l)),
+                        "immediate_result": r,
+                    },
+                )
+                end_at = t + cfg.record_s
             poses = v.mocap_poses()
             if not controlling and t >= t_engage and poses:
                 p = poses[-1]
                 law.set_dob(cfg.dob)  # the drop's DOB hovers too (engage starts it at 0)
                 law.set_reference(z_ref_m=cfg.hover_alt_m, x_m=p.x_m, y_m=p.y_m, yaw_deg=0.0)
-                law.engage(z_m=p.z_m, xy_m=(p.x_m, p.y_m), thrust_norm=hover)
+                # Bumpless as the daemon: C starts from the thrust the autopilot commands
+                # (PX4's ATTITUDE_TARGET), which carries the payload's weight.
+                thrust0 = v.state().thrust_norm if cfg.mode == "thrust" else hover
+                law.engage(z_m=p.z_m, xy_m=(p.x_m, p.y_m), thrust_norm=thrust0)
                 controlling = True
                 offboard_at = t + 0.3
             for p in poses:
@@ -272,25 +298,6 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
                     "/event", t, {"kind": "mode", "action": "offboard", "z_ref_m": cfg.hover_alt_m}
                 )
                 drop_at = t + cfg.settle_s
-            if t >= drop_at:
-                drop_at = math.inf
-                r = v.handle_command_long(mav.MAV_CMD_DO_GRIPPER, [1, 0, 0, 0, 0, 0, 0])
-                law.begin_drop(cfg.d_l, cfg.dob, t)
-                flight.t_drop_s = t
-                rec.write(
-                    "/event",
-                    t,
-                    {
-                        "kind": "drop_command",
-                        "mass_kg": cfg.mass_kg,
-                        "dob": cfg.dob,
-                        "method": cfg.method,
-                        "release": "gripper",
-                        "d_l_samples": 0 if cfg.d_l is None else int(np.size(cfg.d_l)),
-                        "immediate_result": r,
-                    },
-                )
-                end_at = t + cfg.record_s
             if t >= end_at - 1e-9:
                 break
         window = law.drop_window()

@@ -116,7 +116,6 @@ def test_control_law_hybrid_learning_signal_starts_at_release() -> None:
         law.begin_drop(None, "hybrid", 1.0)
 
 
-
 def test_control_law_standard_to_hybrid_keeps_observer_state() -> None:
     """Standard → hybrid at the release keeps the observer (its absorbed offset stays in the
     command, no step); only d̂_l is added. Hybrid → standard stops d̂_l, state kept."""
@@ -142,6 +141,7 @@ def test_control_law_standard_to_hybrid_keeps_observer_state() -> None:
     assert np.max(np.abs(np.diff(thrust[595:640]))) < 1e-3
     assert [o.dob.dob for o in outs[600:603]] == ["standard", "hybrid", "hybrid"]
     assert law.dob_mode == "standard"
+
 
 def test_control_law_position_mode_shifts_z_setpoint() -> None:
     """Position mode: u_a1 = z_ref, the NED z setpoint is −(z_ref − d̂_a), xy held."""

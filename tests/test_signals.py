@@ -88,3 +88,33 @@ def test_signals_precompute_cli_fills_cache(tmp_path: Path) -> None:
     assert len(list(tmp_path.glob("thrust-lifted_*.npz"))) == 4
     argv[1] = "0.3"
     assert precompute_cli.run(parser.parse_args(argv)) == 2
+
+
+def test_signals_daemon_source_uses_predictor_config_and_bind(tmp_path: Path) -> None:
+    """The daemon source loads ``[predictor] weights`` and caches in ``cache_dir`` (relative
+    paths from the config file); ``bind`` sets the control law's design and hover thrust."""
+    from companion.daemon.config import load_config
+    from companion.daemon.dob_design import design_for_mode
+    from companion.predictor.provider import provider_for_daemon
+    from companion.predictor.weights_io import DEFAULT_WEIGHTS_PATH
+
+    weights = tmp_path / "w" / "predictor.npz"
+    weights.parent.mkdir()
+    weights.write_bytes(DEFAULT_WEIGHTS_PATH.read_bytes())
+    conf = tmp_path / "companion.toml"
+    conf.write_text('[predictor]\nweights = "w/predictor.npz"\ncache_dir = "signals"\n')
+    cfg = load_config(conf)
+    assert cfg.predictor.weights == weights.resolve()
+    src = provider_for_daemon(cfg)
+    assert src.cache.directory == (tmp_path / "signals").resolve()
+    design = design_for_mode("thrust", hover_thrust=0.55)
+    src.bind(design, 0.55)
+    assert src.hover_thrust == 0.55
+
+    def key(hover: float) -> str:
+        sd = signal_design_for_config(cfg, hover_thrust=hover, method="lifted")
+        return LearningSignalProvider(sd, src.predictor).key
+
+    assert src.provider("lifted").key == key(0.55) != key(0.5)
+    src.get(0.1, "lifted")
+    assert list((tmp_path / "signals").rglob("*.npz"))

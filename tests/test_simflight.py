@@ -59,3 +59,24 @@ def test_simflight_dataset_build_small(tmp_path: Path) -> None:
         assert hashlib.sha256(blob).hexdigest() == row["sha256"]
     assert load_dataset(tmp_path).labels_sha256 == man["labels_sha256"]
     assert np.all(ds.labels[1, 100:] > ds.labels[0, 100:])  # heavier payload, larger step
+
+
+def test_simflight_drop_dob_runs_through_the_hover() -> None:
+    """The flight's DOB is active from offboard entry; at a hybrid release the observer keeps
+    its state — up to the release sample it is the standard flight's, sample for sample (same
+    seed), no restart from zero — and d̂_l plays from the drop-command sample."""
+    d_l = np.zeros(770)
+    d_l[:5] = 1e-4
+    fh = fly_drop(DropFlightConfig(mass_kg=0.145, seed=2, dob="hybrid", d_l=d_l))
+    fs = fly_drop(DropFlightConfig(mass_kg=0.145, seed=2, dob="standard"))
+    dob, std = fh.messages["/dob"], fs.messages["/dob"]
+    t = np.array([m["t_s"] for m in dob])
+    k0 = int(np.searchsorted(t, fh.t_drop_s - 1e-9))
+    assert {m["dob"] for m in dob} == {"hybrid"}
+    assert {m["dob"] for m in std} == {"standard"}
+    d_o = np.array([m["d_hat_o"] for m in dob])
+    d_o_std = np.array([m["d_hat_o"] for m in std])
+    assert np.array_equal(d_o[: k0 + 1], d_o_std[: k0 + 1])
+    assert np.mean(np.abs(d_o[k0 - 100 : k0])) > 5e-4  # running, not restarted at 0
+    assert all(m["d_hat_l"] == 0.0 for m in dob[:k0])
+    assert dob[k0]["d_hat_l"] == 1e-4  # d̂_l plays from the drop-command sample

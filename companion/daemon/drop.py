@@ -16,8 +16,13 @@ Order of the checks (the first failing one is the refusal code, nothing moves):
 
 On acceptance (Algorithm 1): the learning signal is obtained first; ``release_pending`` is
 persisted (if that write fails the drop is refused ``internal`` and nothing is sent, so a
-restart can never release twice); the release COMMAND_LONG is handed to MAVSDK and, in the
-same event-loop step, :meth:`ControlLaw.begin_drop` starts d̂_l and the window; the ack is
+restart can never release twice); at the next mocap sample, before its control step, the
+control loop hands the release COMMAND_LONG to MAVSDK and calls :meth:`ControlLaw.begin_drop`,
+so d̂_l plays from that very sample and the ``drop_command`` event carries that sample's time
+(the labels' k = 0 is the first DOB sample at or after it: deterministic, as in the in-process
+flights; a pose received just before the command but processed after it can no longer shift
+d̂_l by a sample). If no sample comes within the stale-mocap timeout (+0.5 s) nothing is sent,
+the payload state is restored and the drop ends ``aborted``. The ack is
 awaited while the control loop keeps running (``released`` is persisted on an accepted ack; on
 any other outcome the state stays ``release_pending``, never re-sent); the report is computed
 with :func:`companion.metrics.compute_drop_metrics` when the window is complete.
@@ -26,6 +31,7 @@ with :func:`companion.metrics.compute_drop_metrics` when the window is complete.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 import time
@@ -166,26 +172,49 @@ async def _release_and_record(
     cfg = svc.config
     law = svc.law
     command = svc.vehicle.release_command()
+    previous = svc.payload_state
     try:  # persisted *before* the command: a crash from here on reads back as pending
         svc.payload_state = svc.store.record_release_pending(mass_kg=mass_kg)
     except (StateStoreError, ValueError) as exc:
         log.error("cannot persist release_pending (%s): release not sent", exc)
         return _refuse("internal", f"payload state could not be persisted: {exc}")
     svc.window_done.clear()
-    ack_task = asyncio.create_task(svc.vehicle.send_release(command), name="release_ack")
-    t_release_s = time.monotonic()
-    # Same event-loop step as the hand-over to MAVSDK: d̂_l plays from the next sample.
-    law.begin_drop(d_l, dob, t_release_s)  # type: ignore[arg-type]
-    svc.payload_released = True
-    svc.log_event(
-        t_release_s,
-        "drop_command",
-        mass_kg=mass_kg,
-        dob=dob,
-        method=method,
-        release=cfg.payload.release.method,
-        d_l_samples=0 if d_l is None else int(d_l.size),
-    )
+    loop = asyncio.get_running_loop()
+    fired: asyncio.Future[tuple[asyncio.Task[dict[str, Any]], float]] = loop.create_future()
+
+    def release_at_sample(t_s: float) -> None:
+        # In the control loop at the pose of time t_s, before its control step.
+        task = asyncio.create_task(svc.vehicle.send_release(command), name="release_ack")
+        law.begin_drop(d_l, dob, t_s)  # type: ignore[arg-type]
+        svc.payload_released = True
+        svc.log_event(
+            t_s,
+            "drop_command",
+            mass_kg=mass_kg,
+            dob=dob,
+            method=method,
+            release=cfg.payload.release.method,
+            d_l_samples=0 if d_l is None else int(d_l.size),
+            sent_t_s=time.monotonic(),
+        )
+        fired.set_result((task, t_s))
+
+    svc.release_hook = release_at_sample
+    try:
+        await asyncio.wait({fired}, timeout=cfg.failsafe.stale_mocap_timeout_s + 0.5)
+    finally:
+        if not fired.done():  # not taken by the control loop: never send it later
+            svc.release_hook = None
+    if not fired.done():  # no control sample: nothing was sent
+        fired.cancel()
+        with contextlib.suppress(StateStoreError, ValueError):
+            svc.payload_state = svc.store.save(previous)
+        log.error("no control sample to release at: release not sent")
+        return {
+            **_refuse("aborted", "no control sample within the mocap timeout: release not sent"),
+            "accepted": True,
+        }
+    ack_task, t_release_s = fired.result()
     log.info("release sent: %g kg, dob=%s, method=%s", mass_kg, dob, method)
     try:
         ack = await ack_task

@@ -90,6 +90,9 @@ class CompanionService:
         self.payload_released = False
         self.hovering = False
         self.window_done = asyncio.Event()
+        #: Run once by the control loop with the next pose's time (s), before that sample's
+        #: control step: the drop's release (Algorithm 1, see ``companion.daemon.drop``).
+        self.release_hook: Callable[[float], None] | None = None
         self.log_path: Path | None = None
         self._stack = AsyncExitStack()
         self._failsafe_wakeup = asyncio.Event()
@@ -335,6 +338,9 @@ class CompanionService:
             ):
                 self._trigger_failsafe("offboard_lost")
             if self.controlling and self.failsafe is None and vehicle.link_up:
+                if self.release_hook is not None:
+                    hook, self.release_hook = self.release_hook, None
+                    hook(t)
                 out = law.step(p.z_m, (p.x_m, p.y_m), t)
                 self._send(out)
                 flog.write("/setpoint", t, out.setpoint.to_log())
