@@ -271,7 +271,7 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
                 offboard_at = t + 0.3
             for p in poses:
                 if controlling:
-                    out = law.step(p.z_m, (p.x_m, p.y_m), t)
+                    out = law.step(p.z_m, (p.x_m, p.y_m), t, seq=p.seq)
                     _send(v, out.setpoint)
                     rec.write("/setpoint", t, out.setpoint.to_log())
                     rec.write("/dob", t, out.dob.to_log())

@@ -116,6 +116,21 @@ def test_control_law_hybrid_learning_signal_starts_at_release() -> None:
         law.begin_drop(None, "hybrid", 1.0)
 
 
+def test_control_law_lost_frames_keep_learning_signal_on_time() -> None:
+    """A gap in the mocap seq skips the d̂_l samples that were due meanwhile (and counts them)."""
+    cfg = load_config(None)
+    law = ControlLaw(cfg, builtin_thrust_design(hover_thrust=0.5), hover_thrust=0.5)
+    law.set_reference(z_ref_m=1.0, x_m=0.0, y_m=0.0, yaw_deg=0.0)
+    law.engage(z_m=1.0, xy_m=(0.0, 0.0))
+    law.step(1.0, (0.0, 0.0), 0.0, seq=100)
+    law.begin_drop([0.01 * (i + 1) for i in range(10)], "hybrid", 0.0)
+    seqs = (101, 102, 105, 106)
+    got = [law.step(1.0, (0.0, 0.0), (s - 100) * DT, seq=s).dob.d_hat_l for s in seqs]
+    # frames 103 and 104 never arrived: 105 plays the sample due at 105, not the one after 102
+    assert got == pytest.approx([0.01, 0.02, 0.05, 0.06])
+    assert law.missed_samples == 2
+
+
 def test_control_law_standard_to_hybrid_keeps_observer_state() -> None:
     """Standard → hybrid at the release keeps the observer (its absorbed offset stays in the
     command, no step); only d̂_l is added. Hybrid → standard stops d̂_l, state kept."""

@@ -308,6 +308,17 @@ class HybridDOB(StandardDOB):
         """Stop playing; ``d̂_l = 0`` from the next step."""
         self._playing = False
 
+    def skip_learning_samples(self, n: int) -> None:
+        """Advance the learning signal by ``n`` samples without playing them.
+
+        For samples that never reached the loop (a lost or superseded mocap frame): d̂_l is
+        indexed by time since the drop, so the next :meth:`step` plays the sample due now.
+        """
+        if n < 0:
+            raise ValueError("cannot skip a negative number of samples")
+        if self._playing:
+            self._idx = min(len(self._dl), self._idx + n)
+
     @property
     def learning_index(self) -> int:
         """Index of the next learning sample (equals the length when finished)."""

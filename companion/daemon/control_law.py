@@ -238,6 +238,10 @@ class ControlLaw:
         self._window: list[tuple[float, float, float]] = []
         self._last_sample: tuple[float, float, float] | None = None
         self._window_n = round(config.payload.window_s / self.dt_s)
+        self._last_seq: int | None = None
+        self._max_gap_samples = max(2, round(1.0 / self.dt_s))
+        #: Mocap frames that never reached :meth:`step` (gaps in ``seq``), counted.
+        self.missed_samples = 0
 
     # ---------------------------------------------------------------- references and resets
     def set_reference(self, *, z_ref_m: float, x_m: float, y_m: float, yaw_deg: float) -> None:
@@ -322,11 +326,25 @@ class ControlLaw:
         return DropWindow(t_s=w[:, 0], z_m=w[:, 1], z_ref_m=w[:, 2])
 
     # ---------------------------------------------------------------- the per-sample step
-    def step(self, z_m: float, xy_m: tuple[float, float], t_s: float) -> ControlOutput:
-        """One control sample from a mocap pose (z up, m; xy mocap frame, m; t_s seconds)."""
+    def step(
+        self, z_m: float, xy_m: tuple[float, float], t_s: float, *, seq: int | None = None
+    ) -> ControlOutput:
+        """One control sample from a mocap pose (z up, m; xy mocap frame, m; t_s seconds).
+
+        ``seq`` is the pose's mocap frame counter. When frames were lost or superseded on the
+        way (a gap in ``seq`` of up to one second), the hybrid learning signal skips the
+        samples that were due meanwhile, so d̂_l stays indexed by time since the release.
+        """
         # Discrete-time design: every sample is one Ts (the mocap rate), whatever the
         # arrival jitter of the pose; t_s only stamps the logs and the drop window.
         dt_s = self.dt_s
+        if seq is not None:
+            last, self._last_seq = self._last_seq, seq
+            if last is not None:
+                gap = (seq - last) & 0xFFFFFFFF
+                if 1 < gap <= self._max_gap_samples:
+                    self.missed_samples += gap - 1
+                    self._dob.skip_learning_samples(gap - 1)
         self._last_t = t_s
         self._last_z = z_m
         limits: list[str] = []

@@ -341,7 +341,7 @@ class CompanionService:
                 if self.release_hook is not None:
                     hook, self.release_hook = self.release_hook, None
                     hook(t)
-                out = law.step(p.z_m, (p.x_m, p.y_m), t)
+                out = law.step(p.z_m, (p.x_m, p.y_m), t, seq=p.seq)
                 self._send(out)
                 flog.write("/setpoint", t, out.setpoint.to_log())
                 flog.write("/dob", t, out.dob.to_log())
@@ -615,6 +615,7 @@ class CompanionService:
             "mocap_age_s": None if lp is None else self.mocap.age_s(),
             "mocap": self.mocap.stats(),
             "samples": self.samples,
+            "missed_samples": self.law.missed_samples,
             "setpoints_sent": self.vehicle.setpoints_sent,
             "vision_sent": self.vehicle.vision_sent,
             "torch_loaded": "torch" in sys.modules,
