@@ -201,7 +201,8 @@ class AutopilotCore:
         if p.released_at_s is not None and not self._released_reported:
             self._released_reported = True
             self.event("payload_released", released_at_s=round(p.released_at_s, 6),
-                       mass_kg=p.mass_kg)
+                       mass_kg=p.mass_kg,
+                       position_ned_m=[round(p.x_m, 4), round(p.y_m, 4), round(p.z_m, 4)])
         roll, pitch, yaw, thrust = self._control(now)
         self.thrust_out = thrust
         p.set_command(thrust_norm=thrust, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw)

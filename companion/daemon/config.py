@@ -136,6 +136,8 @@ class HoverConfig(_Model):
     #: for steady_s), so this is only a floor.
     settle_s: float = Field(0.0, ge=0.0)
     takeoff_timeout_s: float = Field(30.0, gt=0.0)
+    #: Speed of the hold point along a ``goto`` leg, m/s.
+    goto_speed_m_s: float = Field(0.5, gt=0.0, le=5.0)
 
 
 class ReleaseConfig(_Model):

@@ -250,6 +250,11 @@ class ControlLaw:
         self._target_ned = (float(x_m), -float(y_m))
         self.yaw_deg = float(yaw_deg)
 
+    @property
+    def reference_xy_m(self) -> tuple[float, float]:
+        """The xy hold point in the mocap frame (x fwd, y left), m."""
+        return self._target_ned[0], -self._target_ned[1]
+
     def engage(
         self, *, z_m: float, xy_m: tuple[float, float], thrust_norm: float | None = None
     ) -> None:

@@ -55,7 +55,7 @@ from companion.daemon.vehicle_link import VehicleLink, pose_to_ned
 from companion.daemon.watchdog import SystemdNotifier, Watchdog
 from companion.flightlog import FlightLogWriter
 from companion.zenoh_session import open_session
-from mission.schema import DropRequest, LandRequest, StatusRequest, TakeoffRequest
+from mission.schema import DropRequest, GotoRequest, LandRequest, StatusRequest, TakeoffRequest
 
 __all__ = ["CompanionService"]
 
@@ -564,6 +564,58 @@ class CompanionService:
 
     async def drop(self, req: DropRequest) -> dict[str, Any]:
         return await run_drop(self, req.mass_kg, req.dob, req.method)
+
+    async def goto(self, req: GotoRequest) -> dict[str, Any]:
+        """Fly to ``(x_m, y_m)`` (mocap frame) at ``alt_m`` above the take-off point.
+
+        The hold point moves along a straight line at ``hover.goto_speed_m_s`` (a ramp, so the
+        baseline controller is never handed a step), then the vehicle must hover steadily at
+        the goal within ``hover.tolerance_m`` in xy and z.
+        """
+        if self.busy:
+            return _refuse("busy", f"{self.busy} in progress")
+        if not self.controlling or self.failsafe is not None:
+            return _refuse("not_offboard", "goto needs the daemon in control (take off first)")
+        self.busy = "goto"
+        h, law = self.config.hover, self.law
+        x0, y0 = law.reference_xy_m
+        z0 = law.z_ref_m
+        z1 = z0 if req.alt_m is None else self._z_ground + req.alt_m
+        dist_m = math.dist((x0, y0, z0), (req.x_m, req.y_m, z1))
+        duration_s = dist_m / h.goto_speed_m_s
+        try:
+            async with asyncio.timeout(duration_s + h.takeoff_timeout_s):
+                t0 = time.monotonic()
+                while True:
+                    f = 1.0 if duration_s <= 0.0 else min(1.0, (time.monotonic() - t0) / duration_s)
+                    law.set_reference(
+                        z_ref_m=z0 + f * (z1 - z0),
+                        x_m=x0 + f * (req.x_m - x0),
+                        y_m=y0 + f * (req.y_m - y0),
+                        yaw_deg=law.yaw_deg,
+                    )
+                    if f >= 1.0:
+                        break
+                    await asyncio.sleep(0.02)
+                    if self.failsafe is not None or not self.controlling:
+                        return {**_refuse("aborted", "control lost during goto"), "accepted": True}
+
+                def arrived() -> bool:
+                    lp = self.mocap.latest
+                    return (
+                        lp is not None
+                        and self.hovering
+                        and math.hypot(lp.pose.x_m - req.x_m, lp.pose.y_m - req.y_m)
+                        <= h.tolerance_m
+                    )
+
+                await _wait_until(arrived)
+        except TimeoutError:
+            return {**_refuse("aborted", "goto did not arrive in time"), "accepted": True}
+        finally:
+            self.busy = None
+        self.log_event(time.monotonic(), "mode", action="goto", x_m=req.x_m, y_m=req.y_m)
+        return {"accepted": True, "completed": True, "code": "ok", "error": None}
 
     async def land(self, req: LandRequest) -> dict[str, Any]:
         if self.busy:
