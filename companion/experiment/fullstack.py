@@ -38,10 +38,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import os
 import shutil
-import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -57,6 +54,15 @@ import numpy.typing as npt
 
 from companion.experiment.simstack import Case, CaseResult, case_trace
 from sitl.config import PlantConfig
+from sitl.process import (
+    SitlHandle,
+    SitlStartError,
+    child_env,
+    free_tcp_port,
+    running_sitl,
+    stop_process,
+    wait_for_line,
+)
 
 __all__ = ["FullStackError", "FullStackOptions", "fly_case_full", "fly_cases_full"]
 
@@ -98,12 +104,6 @@ class FullStackOptions:
     steady_s: float = 2.0
 
 
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
@@ -112,37 +112,8 @@ def _toml_value(v: Any) -> str:
     return repr(v)
 
 
-def _wait_line(proc: subprocess.Popen[str], prefix: str, timeout_s: float) -> str | None:
-    got: list[str] = []
-
-    def reader() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            if line.startswith(prefix):
-                got.append(line.strip())
-                return
-
-    th = threading.Thread(target=reader, daemon=True)
-    th.start()
-    th.join(timeout_s)
-    return got[0] if got else None
-
-
-def _stop(proc: subprocess.Popen[str], timeout_s: float = 10.0) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5.0)
-    if proc.stdout is not None:
-        proc.stdout.close()
-
-
 def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(_REPO), *filter(None, [env.get("PYTHONPATH")])])
+    env = child_env()
     env.setdefault("OMP_NUM_THREADS", "1")
     return env
 
@@ -171,6 +142,40 @@ async def _mission(case: Case, connect: str, opts: FullStackOptions) -> dict[str
     return out
 
 
+def _fly_daemon(
+    case: Case, sitl: SitlHandle, listen: str, env: dict[str, str], opts: FullStackOptions
+) -> dict[str, Any]:
+    """Start the case's daemon against ``sitl``, fly the mission, SIGTERM the daemon."""
+    d = opts.work_dir / case.name
+    method = case.method or "lifted"
+    (d / "daemon.toml").write_text(
+        f'[vehicle]\nmavlink_url = "{sitl.mavsdk_url}"\nautopilot = "{opts.autopilot}"\n'
+        f'[zenoh]\nconnect = ["{sitl.zenoh_endpoint}"]\nlisten = ["{listen}"]\n'
+        f'[control]\nmode = "{opts.mode}"\nmethod = "{method}"\ndob = "{case.dob}"\n'
+        f'design_file = "{opts.design_file.resolve()}"\n'
+        f'[predictor]\nweights = "{opts.weights.resolve()}"\n'
+        f'cache_dir = "{_cache_dir(opts)}"\n'
+        f'[log]\ndirectory = "{(d / "logs").resolve()}"\n'
+        f"[hover]\nsettle_s = {opts.settle_s!r}\nsteady_s = {opts.steady_s!r}\n"
+        f'[state]\ndirectory = "{(d / "state").resolve()}"\n'
+    )
+    with (d / "daemon.log").open("w") as err:
+        daemon = subprocess.Popen(
+            [sys.executable, "-m", "companion", "run", "--config", str(d / "daemon.toml")],
+            cwd=_REPO,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=err,
+            text=True,
+        )
+    try:
+        if wait_for_line(daemon, "companion ready", 60.0) is None:
+            raise FullStackError(f"{case.name}: daemon did not start; see {d / 'daemon.log'}")
+        return asyncio.run(_mission(case, listen, opts))
+    finally:
+        stop_process(daemon)
+
+
 def fly_case_full(case: Case, opts: FullStackOptions) -> CaseResult:
     """One case (module docstring); raises :class:`FullStackError` if the stack fails."""
     from companion.flightlog import read_flight_log
@@ -188,21 +193,7 @@ def fly_case_full(case: Case, opts: FullStackOptions) -> CaseResult:
     plant_file.write_text(
         "".join(f"{k} = {_toml_value(v)}\n" for k, v in plant.model_dump(mode="json").items())
     )
-    api, gcs = _free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_DGRAM)
-    zsitl = f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
-    listen = f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
-    method = case.method or "lifted"
-    (d / "daemon.toml").write_text(
-        f'[vehicle]\nmavlink_url = "udpin://127.0.0.1:{api}"\nautopilot = "{opts.autopilot}"\n'
-        f'[zenoh]\nconnect = ["{zsitl}"]\nlisten = ["{listen}"]\n'
-        f'[control]\nmode = "{opts.mode}"\nmethod = "{method}"\ndob = "{case.dob}"\n'
-        f'design_file = "{opts.design_file.resolve()}"\n'
-        f'[predictor]\nweights = "{opts.weights.resolve()}"\n'
-        f'cache_dir = "{_cache_dir(opts)}"\n'
-        f'[log]\ndirectory = "{(d / "logs").resolve()}"\n'
-        f"[hover]\nsettle_s = {opts.settle_s!r}\nsteady_s = {opts.steady_s!r}\n"
-        f'[state]\ndirectory = "{(d / "state").resolve()}"\n'
-    )
+    listen = f"tcp/127.0.0.1:{free_tcp_port()}"
     state_dir = (d / "state").resolve()
     from companion.daemon.state_store import StateStore
 
@@ -211,47 +202,21 @@ def fly_case_full(case: Case, opts: FullStackOptions) -> CaseResult:
         mass_kg=case.mass_kg, source="operator"
     )
     env = _env()
-    sitl_cmd = [
-        sys.executable,
-        "-m",
-        "sitl",
-        "--autopilot",
-        opts.autopilot,
-        "--api-port",
-        str(api),
-        "--gcs-port",
-        str(gcs),
-        "--zenoh-listen",
-        zsitl,
-        "--plant",
-        str(plant_file),
-        "--events",
-        str(d / "events.jsonl"),
-    ]
-    with (d / "sitl.log").open("w") as err:
-        sitl = subprocess.Popen(
-            sitl_cmd, cwd=_REPO, env=env, stdout=subprocess.PIPE, stderr=err, text=True
-        )
-    daemon: subprocess.Popen[str] | None = None
+    sitl_log = d / "sitl.log"
+    sitl_process = running_sitl(
+        autopilot=opts.autopilot,
+        plant=plant_file,
+        events=d / "events.jsonl",
+        verbose=0,
+        stderr_path=sitl_log,
+        env=env,
+        ready_timeout_s=30.0,
+    )
     try:
-        if _wait_line(sitl, "SITL ready", 30.0) is None:
-            raise FullStackError(f"{case.name}: SITL did not start; see {d / 'sitl.log'}")
-        with (d / "daemon.log").open("w") as err:
-            daemon = subprocess.Popen(
-                [sys.executable, "-m", "companion", "run", "--config", str(d / "daemon.toml")],
-                cwd=_REPO,
-                env=env,
-                stdout=subprocess.PIPE,
-                stderr=err,
-                text=True,
-            )
-        if _wait_line(daemon, "companion ready", 60.0) is None:
-            raise FullStackError(f"{case.name}: daemon did not start; see {d / 'daemon.log'}")
-        rep = asyncio.run(_mission(case, listen, opts))
-    finally:
-        if daemon is not None:
-            _stop(daemon)
-        _stop(sitl)
+        with sitl_process as sitl:
+            rep = _fly_daemon(case, sitl, listen, env, opts)
+    except SitlStartError as exc:
+        raise FullStackError(f"{case.name}: SITL did not start; see {sitl_log}") from exc
     logs = sorted((d / "logs").glob("*.mcap"))
     log_path: Path | None = None
     trace: dict[str, npt.NDArray[np.float64]] = {}
