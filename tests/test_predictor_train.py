@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +50,19 @@ def test_train_small_run_reduces_rmse_and_is_reproducible() -> None:
     assert len(r1.val_idx) == 4
     assert len(r1.train_idx) == 16
     assert set(r1.val_idx).isdisjoint(r1.train_idx)
+
+
+def test_train_leaves_no_flush_to_zero_behind() -> None:
+    """Training switches flush-to-zero on for speed and off again: afterwards a float32
+    denormal (PX4's byte-wise INT32 parameter encoding of 1) still packs intact."""
+    m, y = _synthetic(n_masses=10, n_steps=20)
+    threads = torch.get_num_threads()
+    train_predictor(m, y, dt_s=0.01, capacity_kg=0.19, mode="thrust",
+                    config=_small_cfg(), progress=False)
+    one_as_float = struct.unpack("<f", struct.pack("<i", 1))[0]
+    assert struct.unpack("<i", struct.pack("<f", one_as_float))[0] == 1
+    assert np.float32(one_as_float) != 0.0
+    assert torch.get_num_threads() == threads
 
 
 def test_train_split_is_seeded_80_20() -> None:

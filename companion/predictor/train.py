@@ -116,9 +116,31 @@ def train_predictor(
     y_full = np.asarray(labels, dtype=np.float64)
     if y_full.shape[0] != masses.shape[0] or y_full.ndim != 2:
         raise ValueError(f"labels {y_full.shape} do not match masses {masses.shape}")
+    threads_before = torch.get_num_threads()
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
-    torch.set_flush_denormal(True)  # saturated gates otherwise slow CPU training ~10x
+    # Saturated gates otherwise slow CPU training ~10x. Flush-to-zero is a process-wide CPU
+    # mode (it would also zero every float32 denormal that struct, numpy or pymavlink write
+    # later in this process), so it is switched off again when training ends.
+    torch.set_flush_denormal(True)
+    try:
+        return _train(masses, y_full, cfg, dt_s=dt_s, capacity_kg=capacity_kg, mode=mode,
+                      progress=progress)
+    finally:
+        torch.set_flush_denormal(False)
+        torch.set_num_threads(threads_before)
+
+
+def _train(
+    masses: FloatArray,
+    y_full: FloatArray,
+    cfg: TrainConfig,
+    *,
+    dt_s: float,
+    capacity_kg: float,
+    mode: str,
+    progress: bool,
+) -> TrainResult:
     train_idx, val_idx = split_indices(masses.shape[0], cfg.val_fraction, cfg.seed, masses)
     y_dec = y_full[:, :: cfg.decimation]
     scale = float(np.abs(y_dec[train_idx]).max()) or 1.0
