@@ -67,6 +67,20 @@ class Pose:
     qz: float = 0.0
     flags: int = POSE_FLAG_VALID
 
+    def to_log(self) -> dict[str, float | int]:
+        """The fields of the flight log's ``/pose`` message but ``t_s`` (the logging host's
+        time, which the writer adds): ``seq``, position (m) and quaternion."""
+        return {
+            "seq": self.seq,
+            "x_m": self.x_m,
+            "y_m": self.y_m,
+            "z_m": self.z_m,
+            "qw": self.qw,
+            "qx": self.qx,
+            "qy": self.qy,
+            "qz": self.qz,
+        }
+
 
 def encode_pose(pose: Pose) -> bytes:
     """Serialise ``pose`` to the version-1 wire record."""

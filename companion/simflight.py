@@ -40,14 +40,20 @@ import numpy as np
 import numpy.typing as npt
 
 from companion.daemon.config import CompanionConfig, DobMode
-from companion.daemon.control_law import ControlLaw
+from companion.daemon.control_law import ControlLaw, Setpoint
 from companion.daemon.dob_design import DobDesign, design_for_mode
 from companion.predictor.labels import DropTrace, trace_from_messages
 from sitl import mav
 from sitl.config import PlantConfig
 from sitl.vehicle import SimVehicle, quat_from_euler
 
-__all__ = ["DropFlight", "DropFlightConfig", "fly_drop", "trace_from_messages"]
+__all__ = [
+    "DropFlight",
+    "DropFlightConfig",
+    "fly_drop",
+    "send_setpoint",
+    "trace_from_messages",
+]
 
 _LOG = logging.getLogger(__name__)
 _PX4_OFFBOARD = 6
@@ -146,7 +152,9 @@ def _telemetry(v: SimVehicle) -> dict[str, Any]:
     }
 
 
-def _send(v: SimVehicle, sp: Any) -> None:
+def send_setpoint(v: SimVehicle, sp: Setpoint) -> None:
+    """Hand one offboard setpoint to the in-process vehicle, as the daemon's MAVLink link does:
+    ``SET_ATTITUDE_TARGET`` (thrust mode) or ``SET_POSITION_TARGET_LOCAL_NED`` (position)."""
     if sp.mode == "thrust":
         q = quat_from_euler(
             math.radians(sp.roll_deg), math.radians(sp.pitch_deg), math.radians(sp.yaw_deg)
@@ -272,20 +280,10 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
             for p in poses:
                 if controlling:
                     out = law.step(p.z_m, (p.x_m, p.y_m), t, seq=p.seq)
-                    _send(v, out.setpoint)
+                    send_setpoint(v, out.setpoint)
                     rec.write("/setpoint", t, out.setpoint.to_log())
                     rec.write("/dob", t, out.dob.to_log())
-                pose = {
-                    "seq": p.seq,
-                    "x_m": p.x_m,
-                    "y_m": p.y_m,
-                    "z_m": p.z_m,
-                    "qw": p.qw,
-                    "qx": p.qx,
-                    "qy": p.qy,
-                    "qz": p.qz,
-                }
-                rec.write("/pose", t, pose)
+                rec.write("/pose", t, p.to_log())
                 v.receive_vision_pose(x_ned_m=p.x_m, y_ned_m=-p.y_m, z_ned_m=-p.z_m)
             if t >= offboard_at:
                 offboard_at = math.inf

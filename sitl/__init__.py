@@ -2,12 +2,14 @@
 
 In-process API (no sockets): :class:`SimVehicle` stepped with ``step(dt_s)``; configuration in
 :class:`PlantConfig` (``sitl/default_plant.toml``). The real-time MAVLink/zenoh process is
-``python -m sitl``.
+``python -m sitl``, started on free loopback ports by :func:`running_sitl`
+(:mod:`sitl.process`).
 """
 
 from sitl.config import DEFAULT_PLANT_TOML, GRAVITY_M_S2, PlantConfig, load_plant_config
 from sitl.params import ParamEntry, ParamStore
 from sitl.plant import QuadPlant, thrust_fraction, thrust_norm_for_fraction
+from sitl.process import SitlHandle, SitlStartError, running_sitl
 from sitl.vehicle import SimVehicle, VehicleState
 
 __all__ = [
@@ -18,8 +20,11 @@ __all__ = [
     "PlantConfig",
     "QuadPlant",
     "SimVehicle",
+    "SitlHandle",
+    "SitlStartError",
     "VehicleState",
     "load_plant_config",
+    "running_sitl",
     "thrust_fraction",
     "thrust_norm_for_fraction",
 ]

@@ -16,7 +16,7 @@ steady only). Arming refusals and bad modes return FAILED (4), as ArduPilot does
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable
 from typing import Any
 
 from sitl import mav
@@ -149,20 +149,8 @@ class ArduPilotAutopilot(AutopilotCore):
                 self.disarm("auto_disarm")
 
     # ---------------------------------------------------------------- commands
-    def handle_command(self, command: int, params: Sequence[float]) -> int:
-        """Dispatch one COMMAND_LONG; returns MAV_RESULT."""
-        prm = [float(v) for v in params] + [math.nan] * (7 - len(params))
-        handler = {
-            mav.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
-            mav.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
-            mav.MAV_CMD_NAV_LAND: self._cmd_land,
-            mav.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
-            mav.MAV_CMD_DO_GRIPPER: self._cmd_gripper,
-            mav.MAV_CMD_DO_SET_SERVO: self._cmd_servo,
-        }.get(command)
-        if handler is None:
-            return mav.MAV_RESULT_UNSUPPORTED
-        return handler(prm)
+    def _command_handlers(self) -> dict[int, Callable[[list[float]], int]]:
+        return {**super()._command_handlers(), mav.MAV_CMD_DO_SET_SERVO: self._cmd_servo}
 
     def _cmd_arm(self, prm: list[float]) -> int:
         if not math.isfinite(prm[0]) or prm[0] not in (0.0, 1.0):
@@ -191,14 +179,6 @@ class ArduPilotAutopilot(AutopilotCore):
             return mav.MAV_RESULT_FAILED
         self.start_takeoff(alt)
         self.set_mode("guided", Behaviour.TAKEOFF)
-        return mav.MAV_RESULT_ACCEPTED
-
-    def _cmd_land(self, prm: list[float]) -> int:
-        del prm
-        if self.behaviour != Behaviour.LAND:
-            p = self.plant
-            self.hold_sp = (p.x_m, p.y_m, p.z_m)
-        self.set_mode("land", Behaviour.LAND)
         return mav.MAV_RESULT_ACCEPTED
 
     def _cmd_set_mode(self, prm: list[float]) -> int:

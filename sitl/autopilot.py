@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Callable, Sequence
 from typing import Any
 
+from sitl import mav
 from sitl.hover_thrust import HoverThrustEstimator
 from sitl.params import ParamStore
 from sitl.plant import QuadPlant
@@ -336,6 +338,52 @@ class AutopilotCore:
         self.sp_kind = SetpointKind.POSITION
         self.sp_time_s = self.now_s
         return True
+
+    # ---------------------------------------------------------------- commands
+    def _command_handlers(self) -> dict[int, Callable[[list[float]], int]]:
+        """COMMAND_LONG handlers: command id → handler of the 7 params (NaN where not sent)
+        returning a MAV_RESULT. These five every flavour answers; a flavour adds its own
+        release actuator command."""
+        return {
+            mav.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
+            mav.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
+            mav.MAV_CMD_NAV_LAND: self._cmd_land,
+            mav.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
+            mav.MAV_CMD_DO_GRIPPER: self._cmd_gripper,
+        }
+
+    def _cmd_arm(self, prm: list[float]) -> int:
+        """COMPONENT_ARM_DISARM, with the flavour's arming rules."""
+        raise NotImplementedError
+
+    def _cmd_takeoff(self, prm: list[float]) -> int:
+        """NAV_TAKEOFF, with the flavour's altitude convention and preconditions."""
+        raise NotImplementedError
+
+    def _cmd_set_mode(self, prm: list[float]) -> int:
+        """DO_SET_MODE with the flavour's custom mode numbers."""
+        raise NotImplementedError
+
+    def _cmd_gripper(self, prm: list[float]) -> int:
+        """DO_GRIPPER (release or grab), with the flavour's gripper semantics."""
+        raise NotImplementedError
+
+    def handle_command(self, command: int, params: Sequence[float]) -> int:
+        """Dispatch one COMMAND_LONG; returns MAV_RESULT (``UNSUPPORTED`` for an unknown one)."""
+        prm = [float(v) for v in params] + [math.nan] * (7 - len(params))
+        handler = self._command_handlers().get(command)
+        if handler is None:
+            return mav.MAV_RESULT_UNSUPPORTED
+        return handler(prm)
+
+    def _cmd_land(self, prm: list[float]) -> int:
+        """NAV_LAND (and a switch to the land mode): descend where the vehicle is."""
+        del prm
+        if self.behaviour != Behaviour.LAND:
+            p = self.plant
+            self.hold_sp = (p.x_m, p.y_m, p.z_m)
+        self.set_mode("land", Behaviour.LAND)
+        return mav.MAV_RESULT_ACCEPTED
 
     def pop_acks(self) -> list[tuple[int, int]]:
         """Final acknowledgements of long-running commands since the last call."""

@@ -21,7 +21,7 @@ here the fixed parameter is the default so that the baseline matches a hand-set 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable
 from typing import Any
 
 from sitl import mav
@@ -147,20 +147,8 @@ class Px4Autopilot(AutopilotCore):
             self.set_mode("hold", Behaviour.HOLD)
 
     # ---------------------------------------------------------------- commands
-    def handle_command(self, command: int, params: Sequence[float]) -> int:
-        """Dispatch one COMMAND_LONG; returns MAV_RESULT."""
-        prm = [float(v) for v in params] + [math.nan] * (7 - len(params))
-        handler = {
-            mav.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
-            mav.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
-            mav.MAV_CMD_NAV_LAND: self._cmd_land,
-            mav.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
-            mav.MAV_CMD_DO_GRIPPER: self._cmd_gripper,
-            mav.MAV_CMD_DO_SET_ACTUATOR: self._cmd_actuator,
-        }.get(command)
-        if handler is None:
-            return mav.MAV_RESULT_UNSUPPORTED
-        return handler(prm)
+    def _command_handlers(self) -> dict[int, Callable[[list[float]], int]]:
+        return {**super()._command_handlers(), mav.MAV_CMD_DO_SET_ACTUATOR: self._cmd_actuator}
 
     def _cmd_arm(self, prm: list[float]) -> int:
         if not math.isfinite(prm[0]) or prm[0] not in (0.0, 1.0):
@@ -196,14 +184,6 @@ class Px4Autopilot(AutopilotCore):
             return mav.MAV_RESULT_TEMPORARILY_REJECTED
         self.start_takeoff(alt)
         self.set_mode("takeoff", Behaviour.TAKEOFF)
-        return mav.MAV_RESULT_ACCEPTED
-
-    def _cmd_land(self, prm: list[float]) -> int:
-        del prm
-        if self.behaviour != Behaviour.LAND:
-            p = self.plant
-            self.hold_sp = (p.x_m, p.y_m, p.z_m)
-        self.set_mode("land", Behaviour.LAND)
         return mav.MAV_RESULT_ACCEPTED
 
     def _cmd_set_mode(self, prm: list[float]) -> int:

@@ -350,21 +350,7 @@ class CompanionService:
                     self.window_done.set()
             vehicle.send_vision(p)
             self.samples += 1
-            flog.write(
-                "/pose",
-                t,
-                {
-                    "t_s": t,
-                    "seq": p.seq,
-                    "x_m": p.x_m,
-                    "y_m": p.y_m,
-                    "z_m": p.z_m,
-                    "qw": p.qw,
-                    "qx": p.qx,
-                    "qy": p.qy,
-                    "qz": p.qz,
-                },
-            )
+            flog.write("/pose", t, {"t_s": t, **p.to_log()})
             self._update_hovering(p.z_m, p.t_us * 1e-6)
 
     def _send(self, out: ControlOutput) -> None:

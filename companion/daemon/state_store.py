@@ -1,8 +1,9 @@
 """Payload state persisted across daemon restarts, so a payload is never released twice.
 
 One small JSON file, ``<state_dir>/payload-state.json`` (``state_dir`` is systemd's
-``StateDirectory=``, i.e. ``$STATE_DIRECTORY`` = ``/var/lib/companion``), written atomically:
-temporary file in the same directory → ``fsync`` → ``os.replace`` → ``fsync`` of the directory.
+``StateDirectory=``, i.e. ``$STATE_DIRECTORY`` = ``/var/lib/companion``), written atomically
+(:func:`companion.atomic.atomic_write_bytes`): temporary file in the same directory →
+``fsync`` → ``os.replace`` → ``fsync`` of the directory.
 A crash or power cut at any point leaves either the old or the new file, never a torn one.
 The file carries a SHA-256 of its own content, so a file that is still valid JSON but was
 damaged (bit flip, hand edit) is detected too.
@@ -42,13 +43,11 @@ True
 
 from __future__ import annotations
 
-import contextlib
 import enum
 import hashlib
 import json
 import logging
 import os
-import tempfile
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
@@ -57,6 +56,7 @@ from typing import Any, Final
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from companion.atomic import atomic_write_bytes
 from companion.errors import CompanionError
 
 __all__ = [
@@ -276,28 +276,12 @@ class StateStore:
     def _write_atomic(self, data: bytes) -> None:
         try:
             self._dir.mkdir(mode=0o700, parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=self._dir, prefix=f".{self._path.name}.", suffix=".tmp")
         except OSError as exc:
             raise StateStoreError(self._path, f"cannot create a temporary file: {exc}") from exc
         try:
-            try:
-                os.write(fd, data)
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-            os.replace(tmp, self._path)
+            atomic_write_bytes(self._path, data)
         except OSError as exc:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
             raise StateStoreError(self._path, f"write failed: {exc}") from exc
-        try:
-            dir_fd = os.open(self._dir, os.O_RDONLY | os.O_DIRECTORY)
-            try:
-                os.fsync(dir_fd)
-            finally:
-                os.close(dir_fd)
-        except OSError as exc:  # the data is in place; only durability of the rename is unsure
-            logger.warning("could not fsync %s: %s", self._dir, exc)
 
     def record_attached(self, *, mass_kg: float | None, source: str) -> VehicleState:
         """A payload is confirmed attached (``source``: ``"vehicle"`` or ``"operator"``)."""

@@ -32,9 +32,7 @@ import hashlib
 import json
 import logging
 import math
-import os
 import shutil
-import tempfile
 import time
 from collections.abc import Mapping
 from dataclasses import asdict, is_dataclass
@@ -42,6 +40,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from companion.atomic import TMP_PREFIX, atomic_write_bytes
 
 __all__ = ["ArtefactStore", "StepDir", "canonical", "file_sha256", "inputs_key"]
 
@@ -86,19 +86,6 @@ def file_sha256(path: Path) -> str:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 class StepDir:
@@ -150,7 +137,7 @@ class StepDir:
         files = {
             str(p.relative_to(self.path)): file_sha256(p)
             for p in sorted(self.path.rglob("*"))
-            if p.is_file() and p.name != _MANIFEST and not p.name.startswith(".tmp-")
+            if p.is_file() and p.name != _MANIFEST and not p.name.startswith(TMP_PREFIX)
         }
         man = {
             "step": self.name,
@@ -161,7 +148,8 @@ class StepDir:
             "wall_time_s": time.monotonic() - self._t0,
             "created_unix_s": time.time(),
         }
-        _atomic_write_text(self.path / _MANIFEST, json.dumps(man, indent=1) + "\n")
+        text = json.dumps(man, indent=1) + "\n"
+        atomic_write_bytes(self.path / _MANIFEST, text.encode("utf-8"))
         self.manifest = man
 
 

@@ -45,11 +45,12 @@ from companion.control.baseline import AltitudeController, AltitudeGains
 from companion.control.lti import DiscreteTF
 from companion.control.rls import ArxModel, fit_arx, vaf
 from companion.daemon.config import CompanionConfig
-from companion.daemon.control_law import ControlLaw, Setpoint
+from companion.daemon.control_law import ControlLaw
 from companion.daemon.dob_design import TfCoeffs, design_for_mode
+from companion.simflight import send_setpoint
 from sitl import mav
 from sitl.config import PlantConfig
-from sitl.vehicle import SimVehicle, quat_from_euler
+from sitl.vehicle import SimVehicle
 
 __all__ = [
     "DEFAULT_ORDERS",
@@ -189,22 +190,6 @@ def excitation_signal(cfg: ExcitationConfig, mode: Mode, dt_s: float) -> FloatAr
     return out
 
 
-def _send(v: SimVehicle, sp: Setpoint) -> None:
-    if sp.mode == "thrust":
-        q = quat_from_euler(
-            math.radians(sp.roll_deg), math.radians(sp.pitch_deg), math.radians(sp.yaw_deg)
-        )
-        v.set_attitude_target(q_wxyz=q, thrust_norm=sp.thrust_norm)
-    else:
-        v.set_position_target_local_ned(
-            x_m=sp.x_ned_m,
-            y_m=sp.y_ned_m,
-            z_m=sp.z_ned_m,
-            yaw_rad=math.radians(sp.yaw_deg),
-            type_mask=0b0000_1111_1111_1000,
-        )
-
-
 def fly_excitation(
     plant: PlantConfig,
     *,
@@ -257,7 +242,7 @@ def fly_excitation(
                     sp = replace(sp, thrust_norm=sp.thrust_norm + ex)
                 else:
                     sp = replace(sp, z_ned_m=sp.z_ned_m - ex)
-                _send(v, sp)
+                send_setpoint(v, sp)
                 if t >= excite_at and k < r.size:
                     rows.append((out.dob.u_a2 + ex, p.z_m, ex, out.dob.u_a1))
                     k += 1

@@ -13,9 +13,9 @@ made for another design hash); ``corrupt`` (sidecar missing or unreadable, check
 truncated or unreadable ``.npz``, missing arrays, hash inside the ``.npz`` disagreeing with the
 sidecar). Stale and corrupt entries are logged, deleted and never returned; the caller rebuilds.
 
-Writes are atomic: temp file in the same directory, ``fsync``, ``os.replace``, then the same for
-the sidecar (written last, so a crash in between leaves a checksum mismatch, i.e. ``corrupt``),
-then an ``fsync`` of the directory.
+Writes are atomic (:func:`companion.atomic.atomic_write_bytes`: temp file in the same directory,
+``fsync``, ``os.replace``, ``fsync`` of the directory), the ``.npz`` first, then the sidecar
+(written last, so a crash in between leaves a checksum mismatch, i.e. ``corrupt``).
 
 Location (:func:`default_cache_dir`): ``$STATE_DIRECTORY`` (systemd ``StateDirectory=``, first
 entry) if set, else ``$XDG_CACHE_HOME/companion``, else ``~/.cache/companion``; a
@@ -30,7 +30,6 @@ import io
 import json
 import logging
 import os
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +37,8 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+
+from companion.atomic import atomic_write_bytes
 
 __all__ = [
     "CacheStatus",
@@ -113,30 +114,6 @@ def design_hash(parts: Mapping[str, Any]) -> str:
     """
     blob = json.dumps(_canonical(parts), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 class SignalCache:
@@ -228,13 +205,12 @@ class SignalCache:
         }
         np.savez(buf, **payload)
         blob = buf.getvalue()
-        _atomic_write(npz_path, blob)
+        atomic_write_bytes(npz_path, blob)
         side = {
             "sha256": hashlib.sha256(blob).hexdigest(),
             "key": signal.key,
             "mass_kg": signal.mass_kg,
             "format": 1,
         }
-        _atomic_write(side_path, (json.dumps(side, sort_keys=True) + "\n").encode())
-        _fsync_dir(self.directory)
+        atomic_write_bytes(side_path, (json.dumps(side, sort_keys=True) + "\n").encode())
         return npz_path
