@@ -37,6 +37,7 @@ from typing import Any, Protocol
 import zenoh
 from pydantic import BaseModel, ValidationError
 
+from companion.tasks import cancel_and_wait
 from mission.schema import (
     API_VERSION,
     MAX_REQUEST_BYTES,
@@ -168,11 +169,8 @@ class MissionApiServer:
             with contextlib.suppress(zenoh.ZError):
                 q.undeclare()
         self._queryables.clear()
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
+        task, self._task = self._task, None
+        await cancel_and_wait(task)
         if self._inbox is not None:  # queries that arrived but were never started
             while not self._inbox.empty():
                 cmd, query = self._inbox.get_nowait()

@@ -54,6 +54,7 @@ from companion.daemon.state_store import VehicleState as PayloadRecord
 from companion.daemon.vehicle_link import VehicleLink, pose_to_ned
 from companion.daemon.watchdog import SystemdNotifier, Watchdog
 from companion.flightlog import FlightLogWriter
+from companion.tasks import cancel_and_wait
 from companion.zenoh_session import open_session
 from mission.schema import DropRequest, GotoRequest, LandRequest, StatusRequest, TakeoffRequest
 
@@ -276,10 +277,7 @@ class CompanionService:
         await self._stack.aclose()
 
     async def _stop_control(self) -> None:
-        if self._supervisor is not None:
-            self._supervisor.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._supervisor
+        await cancel_and_wait(self._supervisor)
         if self.controlling or self.vehicle.state.flight_mode == "OFFBOARD":
             self.controlling = False
             self.log_event(time.monotonic(), "mode", action="handback", reason="shutdown")

@@ -58,6 +58,7 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from companion.daemon.config import CompanionConfig
 from companion.errors import VehicleLinkError
 from companion.pose import Pose
+from companion.tasks import cancel_and_wait
 
 __all__ = ["VehicleLink", "VehicleState", "backoff_delays", "pose_to_ned"]
 
@@ -205,14 +206,10 @@ class VehicleLink:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
-        if self._supervisor is not None:
-            self._supervisor.cancel()
-            try:
-                await self._supervisor
-            except asyncio.CancelledError:
-                pass
-            except Exception:
-                log.exception("vehicle link supervisor failed")
+        try:
+            await cancel_and_wait(self._supervisor)
+        except Exception:
+            log.exception("vehicle link supervisor failed")
         if self._mavsdk is not None:
             self._mavsdk.destroy()
 

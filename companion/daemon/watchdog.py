@@ -27,7 +27,6 @@ Send ``READY=1`` only once the control loop runs: systemd arms the watchdog at `
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import os
 import socket
@@ -36,6 +35,8 @@ import time
 from collections.abc import Callable, Mapping
 from types import TracebackType
 from typing import Self
+
+from companion.tasks import cancel_and_wait
 
 __all__ = ["SystemdNotifier", "Watchdog", "watchdog_interval_s"]
 
@@ -234,10 +235,7 @@ class Watchdog:
         tb: TracebackType | None,
     ) -> None:
         task, self._task = self._task, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        await cancel_and_wait(task)
 
     async def _ping_loop(self) -> None:
         assert self._interval_s is not None

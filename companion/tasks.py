@@ -1,0 +1,35 @@
+"""Stopping the task an async context manager owns.
+
+>>> import asyncio
+>>> async def main() -> bool:
+...     task = asyncio.create_task(asyncio.sleep(10))
+...     await cancel_and_wait(task)
+...     return task.cancelled()
+>>> asyncio.run(main())
+True
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+__all__ = ["cancel_and_wait"]
+
+
+async def cancel_and_wait(task: asyncio.Task[Any] | None) -> None:
+    """Cancel ``task`` and wait until it has finished.
+
+    The task's own ``CancelledError`` is absorbed; a cancellation of the caller while it
+    waits is not (it propagates, as ``asyncio`` requires). Any other exception the task ended
+    with is raised. ``None`` is a no-op, so ``__aexit__`` can call it unconditionally.
+    """
+    if task is None:
+        return
+    task.cancel()
+    try:
+        await task
+    except asyncio.CancelledError:
+        current = asyncio.current_task()
+        if current is not None and current.cancelling():
+            raise
