@@ -100,19 +100,10 @@ def test_sitl_mavlink_param_list_read_set(link: Any) -> None:
     # PX4 encodes INT32 parameters byte-wise: the float field carries the integer's bits.
     as_float = struct.unpack("<f", struct.pack("<i", 1))[0]
     link.mav.param_set_send(7, 1, b"MPC_USE_HTE", as_float, mavlink.MAV_PARAM_TYPE_INT32)
-    # A PARAM_VALUE of the earlier list may still be in flight on a loaded machine: take the
-    # values reported for MPC_USE_HTE over a short window and require the new one among them.
-    reported = []
-    deadline = time.monotonic() + 3.0
-    while time.monotonic() < deadline:
-        msg = _recv(link, "PARAM_VALUE", timeout_s=0.3, param_id="MPC_USE_HTE")
-        if msg is not None:
-            assert msg.param_type == mavlink.MAV_PARAM_TYPE_INT32
-            reported.append(struct.unpack("<i", struct.pack("<f", msg.param_value))[0])
-            if reported[-1] == 1:
-                break
-    assert reported
-    assert reported[-1] == 1, reported
+    msg = _recv(link, "PARAM_VALUE", param_id="MPC_USE_HTE")
+    assert msg is not None
+    assert msg.param_type == mavlink.MAV_PARAM_TYPE_INT32
+    assert struct.unpack("<i", struct.pack("<f", msg.param_value))[0] == 1
     link.mav.param_set_send(7, 1, b"MPC_USE_HTE", 0.0, mavlink.MAV_PARAM_TYPE_INT32)
     assert _recv(link, "PARAM_VALUE", param_id="MPC_USE_HTE") is not None
 
