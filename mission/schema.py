@@ -30,7 +30,8 @@ Every reply has ``{"v": 1, "cmd": …, "accepted": bool, "completed": bool, "cod
 ``accepted and completed`` means success; ``code`` is ``"ok"`` then and one of
 :class:`ReplyCode` otherwise. A refusal moves nothing. The drop reply (:class:`DropReport`)
 adds ``mass_kg, dob, method, l2_m, max_dev_m, ss_err_m, log`` (metres, kilograms, the flight
-log path) and the status reply (:class:`StatusReply`) the vehicle state.
+log path) and the loop's health over the window (``n_samples``, ``missed_samples``,
+``max_sample_gap_s``), and the status reply (:class:`StatusReply`) the vehicle state.
 
 >>> validate_request("drop", {"v": 1, "cmd": "drop", "mass_kg": 0.095}).dob is None
 True
@@ -221,6 +222,13 @@ class DropReport(Reply):
     max_dev_m: float | None = Field(default=None, description="max |z - z_ref|, m")
     ss_err_m: float | None = Field(default=None, description="mean |z - z_ref|, last 1 s, m")
     log: str | None = Field(default=None, description="flight log path on the vehicle")
+    n_samples: int | None = Field(default=None, description="control samples in the window")
+    missed_samples: int | None = Field(
+        default=None, description="mocap frames lost or superseded in the window (seq gaps)"
+    )
+    max_sample_gap_s: float | None = Field(
+        default=None, description="longest time between two control samples in the window, s"
+    )
 
 
 class StatusReply(Reply):

@@ -188,3 +188,66 @@ def test_experiment_schema_doc_lists_the_required_keys() -> None:
         "steps",
     ):
         assert f"`{key}`" in doc, key
+
+
+def test_experiment_full_stack_reflies_only_flights_the_stack_failed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A failsafe-aborted or crashed flight is flown again (at most twice in all, its files
+    kept, ``attempts`` in the report and a table note); a completed flight is never re-flown,
+    however bad, and a refusal that a second flight cannot change (invalid_mass) is not."""
+    from companion.experiment import fullstack
+    from companion.experiment.simstack import Case, CaseResult
+
+    script = {
+        "m0.095_none": ["failsafe", "ok"],
+        "m0.095_standard": ["ok"],
+        "m0.145_none": ["failed", "failed"],
+        "m0.145_standard": ["invalid_mass"],
+    }
+    flown: list[str] = []
+
+    def fake_fly(case: Case, opts: fullstack.FullStackOptions) -> CaseResult:
+        flown.append(case.name)
+        (opts.work_dir / case.name).mkdir(parents=True, exist_ok=True)
+        code = script[case.name][flown.count(case.name) - 1]
+        if code == "failed":
+            raise fullstack.FullStackError("SITL did not start")
+        l2 = 0.3 if code == "ok" else float("nan")
+        return CaseResult(case, l2, 0.01, 0.001, log=None, health={"code": code})
+
+    monkeypatch.setattr(fullstack, "fly_case_full", fake_fly)
+    cases = [Case(m, d, None) for m in (0.095, 0.145) for d in ("none", "standard")]
+    opts = fullstack.FullStackOptions(
+        design_file=tmp_path / "design.json",
+        plant=PlantConfig(),
+        seeds={0.095: 1, 0.145: 2},
+        mode="thrust",
+        autopilot="px4",
+        weights=tmp_path / "w.npz",
+        work_dir=tmp_path / "work",
+        log_dir=tmp_path / "logs",
+        parallel=1,
+    )
+    res = {r.case.name: r for r in fullstack.fly_cases_full(cases, opts, say=lambda _m: None)}
+    assert sorted(flown) == sorted(
+        ["m0.095_none"] * 2 + ["m0.095_standard"] + ["m0.145_none"] * 2 + ["m0.145_standard"]
+    )
+    assert res["m0.095_none"].health == {"code": "ok", "attempts": 2}
+    assert res["m0.095_none"].l2_m == 0.3
+    assert res["m0.095_standard"].health["attempts"] == 1
+    assert res["m0.145_none"].health == {"code": "failed", "attempts": 2}
+    assert res["m0.145_standard"].health == {"code": "invalid_mass", "attempts": 1}
+    assert (opts.work_dir / "m0.095_none-attempt1").is_dir()
+    report = {
+        "stack": "full",
+        "mode": "thrust",
+        "autopilot": "px4",
+        "default_method": "lifted",
+        "seed": 0,
+        "cases": [r.to_json() for r in res.values()],
+        "ratios": [],
+    }
+    md = markdown_table(report)
+    assert "0.095 kg none was flown 2 times" in md
+    assert "standard was flown" not in md

@@ -35,12 +35,27 @@ def test_experiment_full_default_run(tmp_path: Path) -> None:
     print(f"companion experiment (full stack, fresh --out): {time.monotonic() - t0:.0f} s wall")
     assert p.returncode == 0, p.stderr[-4000:]
     rep = json.loads((out / "report.json").read_text())
+    table = _cases_table(rep["cases"])
+    print(table)
     assert rep["stack"] == "full"
     assert len(rep["cases"]) == 10
+    for c in rep["cases"]:
+        assert c["code"] == "ok", table
+        assert c["attempts"] in (1, 2), table
+        assert c["missed_samples"] is not None, table
+        assert c["max_sample_gap_s"] is not None, table
+    assert set(rep["checks"]) == {"0.095", "0.145"}
     for mass, chk in rep["checks"].items():
-        assert chk["hybrid_lt_standard_lt_none_l2"], (mass, rep["cases"])
-        assert chk["hybrid_lt_standard_lt_none_max_dev"], (mass, rep["cases"])
-        assert chk["hybrid_over_standard_l2_le_0_5"], (mass, rep["ratios"])
+        assert chk["hybrid_lt_standard_lt_none_l2"], f"{mass}\n{table}"
+        assert chk["hybrid_lt_standard_lt_none_max_dev"], f"{mass}\n{table}"
+        assert chk["hybrid_over_standard_l2_le_0_5"], f"{mass}\n{table}"
     for r in rep["ratios"]:
         assert r["standard_over_none_l2_m"] <= 0.35
     assert len(list((out / "logs").glob("*.mcap"))) == 10
+
+
+def _cases_table(cases: list[dict[str, object]]) -> str:
+    """One line per case, all of it: a failure shows the whole run, not a truncated repr."""
+    keys = ("mass_kg", "dob", "method", "l2_m", "max_dev_m", "ss_err_m", "code")
+    keys += ("missed_samples", "max_sample_gap_s", "attempts")
+    return "\n".join(" ".join(f"{k}={c.get(k)}" for k in keys) for c in cases)

@@ -66,8 +66,7 @@ async def test_mocap_input_malformed_counted_and_ignored(
         await asyncio.sleep(0.5)  # let the subscription propagate
         t0 = time.time_ns() // 1000
         pub.put(encode_pose(_pose(1, t0)))
-        first = await mocap.wait_pose(timeout_s=2.0)
-        assert first is not None
+        (first,) = await mocap.wait_poses(timeout_s=2.0)
         assert first.pose.seq == 1
         good = encode_pose(_pose(2, t0 + 10_000))
         for payload in (
@@ -79,8 +78,7 @@ async def test_mocap_input_malformed_counted_and_ignored(
         ):
             pub.put(payload)
         pub.put(encode_pose(_pose(5, t0 + 40_000, z_m=1.5)))
-        nxt = await mocap.wait_pose(timeout_s=2.0)
-        assert nxt is not None
+        (nxt,) = await mocap.wait_poses(timeout_s=2.0)
         assert nxt.pose.seq == 5
         assert nxt.pose.z_m == 1.5
         stats = mocap.stats()
@@ -94,5 +92,32 @@ async def test_mocap_input_malformed_counted_and_ignored(
             1,
         )
         assert mocap.age_s() < 1.0
-        assert await mocap.wait_pose(timeout_s=0.05) is None
+        assert await mocap.wait_poses(timeout_s=0.05) == []
         pub.undeclare()
+
+
+async def test_mocap_input_backlog_in_order_bounded(
+    sessions: tuple[zenoh.Session, zenoh.Session],
+) -> None:
+    """Frames that arrive while the consumer is busy are all handed over, oldest first (the
+    controller steps each one); beyond max_backlog the oldest are counted superseded."""
+    pub_session, sub_session = sessions
+    async with MocapInput(session=sub_session, key=KEY, max_backlog=4) as mocap:
+        pub = pub_session.declare_publisher(KEY)
+        await asyncio.sleep(0.5)
+        t0 = time.time_ns() // 1000
+        for seq in (1, 2, 3):
+            pub.put(encode_pose(_pose(seq, t0 + seq * 10_000)))
+        await asyncio.sleep(0.3)  # the consumer is busy: three frames queue up
+        assert [rp.pose.seq for rp in await mocap.wait_poses(timeout_s=1.0)] == [1, 2, 3]
+        for seq in range(4, 11):  # seven frames into a backlog of four
+            pub.put(encode_pose(_pose(seq, t0 + seq * 10_000)))
+        await asyncio.sleep(0.3)
+        assert [rp.pose.seq for rp in await mocap.wait_poses(timeout_s=1.0)] == [7, 8, 9, 10]
+        stats = mocap.stats()
+        assert stats["accepted"] == 10
+        assert stats["superseded"] == 3
+        assert stats["max_backlog"] == 4
+        pub.undeclare()
+    with pytest.raises(ValueError, match="max_backlog"):
+        MocapInput(session=sub_session, key=KEY, max_backlog=0)

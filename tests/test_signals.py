@@ -74,6 +74,27 @@ def test_signals_out_of_range_refused(tmp_path: Path, predictor: Predictor) -> N
     assert np.all(np.isfinite(d_l))
 
 
+def test_signals_daemon_source_warm_up_builds_the_design_not_signals(
+    tmp_path: Path, predictor: Predictor
+) -> None:
+    """warm_up (service start) builds the configured method's provider and key, writes no
+    signal; a later get uses that provider and a cache hit returns the stored d_l."""
+    cfg = CompanionConfig.model_validate({"control": {"method": "weighted"}})
+    src = DaemonLearningSource(cfg, predictor=predictor, cache=SignalCache(tmp_path))
+    src.warm_up()
+    assert list(src._providers) == ["weighted"]
+    assert not list(tmp_path.glob("*.npz"))
+    prov = src.provider()
+    d_l = src.get(0.095)
+    assert src.provider("weighted") is prov
+    assert prov.last_status is CacheStatus.MISS
+    src2 = DaemonLearningSource(cfg, predictor=predictor, cache=SignalCache(tmp_path))
+    src2.warm_up(("weighted", "lifted"))
+    assert sorted(src2._providers) == ["lifted", "weighted"]
+    np.testing.assert_array_equal(src2.get(0.095, "weighted"), d_l)
+    assert src2.provider("weighted").last_status is CacheStatus.HIT
+
+
 def test_signals_precompute_cli_fills_cache(tmp_path: Path) -> None:
     """``companion precompute`` computes every mass once, then serves them from the cache."""
     import argparse

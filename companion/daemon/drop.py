@@ -173,8 +173,12 @@ async def _release_and_record(
     law = svc.law
     command = svc.vehicle.release_command()
     previous = svc.payload_state
+    # The state file's writes fsync twice (file, directory): tens to hundreds of ms on a busy
+    # SD card, so they run in a worker thread while the control loop keeps flying.
     try:  # persisted *before* the command: a crash from here on reads back as pending
-        svc.payload_state = svc.store.record_release_pending(mass_kg=mass_kg)
+        svc.payload_state = await asyncio.to_thread(
+            svc.store.record_release_pending, mass_kg=mass_kg
+        )
     except (StateStoreError, ValueError) as exc:
         log.error("cannot persist release_pending (%s): release not sent", exc)
         return _refuse("internal", f"payload state could not be persisted: {exc}")
@@ -208,13 +212,14 @@ async def _release_and_record(
     if not fired.done():  # no control sample: nothing was sent
         fired.cancel()
         with contextlib.suppress(StateStoreError, ValueError):
-            svc.payload_state = svc.store.save(previous)
+            svc.payload_state = await asyncio.to_thread(svc.store.save, previous)
         log.error("no control sample to release at: release not sent")
         return {
             **_refuse("aborted", "no control sample within the mocap timeout: release not sent"),
             "accepted": True,
         }
     ack_task, t_release_s = fired.result()
+    missed_at_release = law.missed_samples
     log.info("release sent: %g kg, dob=%s, method=%s", mass_kg, dob, method)
     try:
         ack = await ack_task
@@ -227,7 +232,9 @@ async def _release_and_record(
         log.error("release not acknowledged as accepted: %s", ack)
     else:
         try:
-            svc.payload_state = svc.store.record_released(mass_kg=mass_kg, source="vehicle")
+            svc.payload_state = await asyncio.to_thread(
+                svc.store.record_released, mass_kg=mass_kg, source="vehicle"
+            )
         except (StateStoreError, ValueError) as exc:  # pending is on disk: still no re-send
             log.error("cannot persist released (%s); the state file says release_pending", exc)
     try:
@@ -263,6 +270,10 @@ async def _release_and_record(
                 max_dev_m=met.max_dev_m,
                 ss_err_m=met.ss_err_m,
                 n_samples=met.n_samples,
+                # loop health over the window: mocap frames the loop never saw, and the
+                # longest time between two control samples
+                missed_samples=law.missed_samples - missed_at_release,
+                max_sample_gap_s=float(np.max(np.diff(w.t_s))) if w.t_s.size > 1 else None,
             )
         except ValueError as exc:
             report.update(completed=False, code="aborted", error=f"metrics: {exc}")

@@ -18,9 +18,12 @@ reason             meaning
 ``duplicate``      same sequence number or timestamp as the last accepted pose
 =================  =========================================================
 
-The consumer (the control loop) is event-driven: :meth:`MocapInput.wait_pose` returns the
-newest pose not yet taken; if the consumer falls behind, older poses are superseded and
-counted as ``superseded``. :meth:`MocapInput.age_s` is the stale-mocap failsafe's input.
+The consumer (the control loop) is event-driven: :meth:`MocapInput.wait_poses` returns every
+pose not yet taken, oldest first, so a discrete-time controller steps once per mocap frame even
+when two frames arrive together (zenoh batches, a busy core); the loop commands the newest.
+The backlog is bounded (``max_backlog`` frames, default 8 = 80 ms at 100 Hz): a consumer that
+falls further behind loses the oldest, counted as ``superseded``. :meth:`MocapInput.age_s` is
+the stale-mocap failsafe's input.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ import contextlib
 import logging
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
@@ -91,7 +94,9 @@ def classify(payload: bytes) -> tuple[Pose | None, str | None]:
 class MocapInput:
     """Async context manager: subscribes to ``key`` on ``session`` for its lifetime."""
 
-    def __init__(self, *, session: zenoh.Session, key: str) -> None:
+    def __init__(self, *, session: zenoh.Session, key: str, max_backlog: int = 8) -> None:
+        if max_backlog < 1:
+            raise ValueError("max_backlog must be ≥ 1")
         self._session = session
         self.key = key
         self._lock = threading.Lock()
@@ -104,7 +109,8 @@ class MocapInput:
         #: Arrival time (monotonic s) of the last good pose on the zenoh thread: known even
         #: while the event loop is blocked and has not yet been handed the pose.
         self._last_rx_s: float | None = None
-        self._pending: ReceivedPose | None = None
+        self._pending: deque[ReceivedPose] = deque(maxlen=max_backlog)
+        self._max_backlog_seen = 0
         self._event: asyncio.Event | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._subscriber: Any = None
@@ -155,30 +161,33 @@ class MocapInput:
 
     # ------------------------------------------------------------ event loop
     def _deliver(self, rp: ReceivedPose) -> None:
-        if self._pending is not None:
-            self._superseded += 1
-        self._pending = rp
+        if len(self._pending) == self._pending.maxlen:
+            self._superseded += 1  # the deque drops the oldest
+        self._pending.append(rp)
+        self._max_backlog_seen = max(self._max_backlog_seen, len(self._pending))
         self._latest = rp
         assert self._event is not None
         self._event.set()
 
     def wake(self) -> None:
-        """Make a pending :meth:`wait_pose` return now (with ``None`` if no pose is new)."""
+        """Make a pending :meth:`wait_poses` return now (empty if no pose is new)."""
         if self._event is not None:
             self._event.set()
 
-    async def wait_pose(self, timeout_s: float | None = None) -> ReceivedPose | None:
-        """The newest pose not yet taken; ``None`` if none arrives within ``timeout_s``."""
+    async def wait_poses(self, timeout_s: float | None = None) -> list[ReceivedPose]:
+        """Every pose not yet taken, oldest first (at most ``max_backlog``); empty if none
+        arrives within ``timeout_s``."""
         assert self._event is not None, "use MocapInput as an async context manager"
-        if self._pending is None:
+        if not self._pending:
             self._event.clear()
             try:
                 async with asyncio.timeout(timeout_s):
                     await self._event.wait()
             except TimeoutError:
-                return None
-        rp, self._pending = self._pending, None
-        return rp
+                return []
+        batch = list(self._pending)
+        self._pending.clear()
+        return batch
 
     @property
     def latest(self) -> ReceivedPose | None:
@@ -201,4 +210,5 @@ class MocapInput:
             "malformed": malformed,
             "malformed_total": sum(malformed.values()),
             "superseded": self._superseded,
+            "max_backlog": self._max_backlog_seen,
         }

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 import math
 import sys
@@ -48,7 +49,7 @@ from companion.daemon.control_law import ControlLaw, ControlOutput
 from companion.daemon.dob_design import design_for_mode
 from companion.daemon.drop import LearningSignalSource, run_drop
 from companion.daemon.mission_api import MissionApiServer
-from companion.daemon.mocap_input import MocapInput
+from companion.daemon.mocap_input import MocapInput, ReceivedPose
 from companion.daemon.state_store import PayloadState, StateStore, StateStoreError
 from companion.daemon.state_store import VehicleState as PayloadRecord
 from companion.daemon.vehicle_link import VehicleLink, pose_to_ned
@@ -106,6 +107,8 @@ class CompanionService:
         self._offboard_confirmed = False
         self.samples = 0
         self.loop_iterations = 0
+        #: Frames stepped without a setpoint of their own (a backlog of mocap frames).
+        self.caught_up_samples = 0
         self.notifier = SystemdNotifier.from_env()
         self.payload_state = PayloadRecord(
             payload=PayloadState.UNKNOWN, vehicle=config.vehicle.name, reason="not loaded"
@@ -157,6 +160,7 @@ class CompanionService:
         bind = getattr(self.learning, "bind", None)
         if bind is not None:
             bind(design, self.vehicle.hover_thrust)
+        await self._warm_up()
         self.log_event(
             time.monotonic(),
             "start",
@@ -190,6 +194,24 @@ class CompanionService:
             self._declare_debug_stall()
             st.callback(self._undeclare_debug_stall)
         log.info("companion daemon up: vehicle %s, mode %s", cfg.vehicle.name, cfg.control.mode)
+
+    async def _warm_up(self) -> None:
+        """Before the control loop starts (on the ground): build the learning-signal design
+        of the configured method (its imports and design hash would otherwise run in the
+        first ``drop``, holding the GIL in bursts while the loop flies), then collect and
+        freeze the start-up objects (``gc.freeze``), so the cyclic collector's full passes
+        no longer walk them: ~20 ms per pass on an x86 core before, far more on a Pi."""
+        warm_up = getattr(self.learning, "warm_up", None)
+        if warm_up is not None:
+            t0 = time.monotonic()
+            try:
+                await asyncio.to_thread(warm_up)
+            except Exception as exc:  # the drop path will compute (or refuse) on demand
+                log.warning("learning-signal warm-up failed: %s", exc)
+            else:
+                log.info("learning-signal design ready in %.2f s", time.monotonic() - t0)
+        gc.collect()
+        gc.freeze()
 
     async def wait_running(self, timeout_s: float = 5.0) -> bool:
         """Wait until the control loop has run one iteration (then send ``READY=1``)."""
@@ -305,9 +327,9 @@ class CompanionService:
     async def _control_loop(self) -> None:
         cfg = self.config
         timeout_s = cfg.failsafe.stale_mocap_timeout_s
-        vehicle, law, flog = self.vehicle, self.law, self.flightlog
+        vehicle = self.vehicle
         while True:
-            rp = await self.mocap.wait_pose(timeout_s)
+            batch = await self.mocap.wait_poses(timeout_s)
             self.watchdog.feed()  # every iteration: liveness of the loop, not of the mocap
             self.loop_iterations += 1
             self._running.set()
@@ -317,17 +339,12 @@ class CompanionService:
                 self.log_event(time.monotonic(), "debug_stall", duration_s=stall_s)
                 await asyncio.sleep(stall_s)
                 continue
-            if rp is None:
+            if not batch:
                 # Decide on the pose's age, not on the wait: after the loop was blocked (GIL,
                 # load) the timeout can fire before a pose that has just arrived is delivered.
-                if (
-                    self.controlling
-                    and self.failsafe is None
-                    and self.mocap.age_s() > timeout_s
-                ):
+                if self.controlling and self.failsafe is None and self.mocap.age_s() > timeout_s:
                     self._trigger_failsafe("stale_mocap")
                 continue
-            p, t = rp.pose, rp.t_rx_s
             if (
                 self.controlling
                 and self._offboard_confirmed
@@ -335,21 +352,33 @@ class CompanionService:
                 and self.failsafe is None
             ):
                 self._trigger_failsafe("offboard_lost")
-            if self.controlling and self.failsafe is None and vehicle.link_up:
-                if self.release_hook is not None:
-                    hook, self.release_hook = self.release_hook, None
-                    hook(t)
-                out = law.step(p.z_m, (p.x_m, p.y_m), t, seq=p.seq)
+            newest = batch[-1]
+            self.caught_up_samples += len(batch) - 1
+            for rp in batch:  # every frame steps C and the DOB; the newest one is commanded
+                self._sample(rp, commanded=rp is newest)
+            vehicle.send_vision(newest.pose)
+
+    def _sample(self, rp: ReceivedPose, *, commanded: bool) -> None:
+        """One mocap frame through the control law (one Ts of C and the DOB), logged; the
+        setpoint is sent (and a pending release fired) only for the ``commanded`` frame, the
+        newest: older frames of a backlog only advance the discrete-time state."""
+        p, t = rp.pose, rp.t_rx_s
+        law, flog = self.law, self.flightlog
+        if self.controlling and self.failsafe is None and self.vehicle.link_up:
+            if commanded and self.release_hook is not None:
+                hook, self.release_hook = self.release_hook, None
+                hook(t)
+            out = law.step(p.z_m, (p.x_m, p.y_m), t, seq=p.seq)
+            if commanded:
                 self._send(out)
                 flog.write("/setpoint", t, out.setpoint.to_log())
-                flog.write("/dob", t, out.dob.to_log())
-                self._log_limits(t, out)
-                if law.drop_window_done:
-                    self.window_done.set()
-            vehicle.send_vision(p)
-            self.samples += 1
-            flog.write("/pose", t, {"t_s": t, **p.to_log()})
-            self._update_hovering(p.z_m, p.t_us * 1e-6)
+            flog.write("/dob", t, out.dob.to_log())
+            self._log_limits(t, out)
+            if law.drop_window_done:
+                self.window_done.set()
+        self.samples += 1
+        flog.write("/pose", t, {"t_s": t, **p.to_log()})
+        self._update_hovering(p.z_m, p.t_us * 1e-6)
 
     def _send(self, out: ControlOutput) -> None:
         sp = out.setpoint
@@ -652,6 +681,7 @@ class CompanionService:
             "mocap": self.mocap.stats(),
             "samples": self.samples,
             "missed_samples": self.law.missed_samples,
+            "caught_up_samples": self.caught_up_samples,
             "setpoints_sent": self.vehicle.setpoints_sent,
             "vision_sent": self.vehicle.vision_sent,
             "torch_loaded": "torch" in sys.modules,

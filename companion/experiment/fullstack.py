@@ -37,6 +37,7 @@ the daemon refuses hybrid drops (``unsupported``) and the case is reported with 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import shutil
 import subprocess
@@ -64,7 +65,13 @@ from sitl.process import (
     wait_for_line,
 )
 
-__all__ = ["FullStackError", "FullStackOptions", "fly_case_full", "fly_cases_full"]
+__all__ = ["RETRY_CODES", "FullStackError", "FullStackOptions", "fly_case_full", "fly_cases_full"]
+
+#: Outcomes of a flight that say nothing about the DOB (the stack was not ready, a process
+#: did not start, or the loop lost mocap and the failsafe ended the window): such a case is
+#: flown again, up to ``FullStackOptions.max_attempts`` times, and ``attempts`` says so in
+#: the report. A completed flight is never re-flown, whatever its metrics.
+RETRY_CODES = frozenset({"failed", "not_hovering", "not_offboard", "failsafe", "aborted", "busy"})
 
 _LOG = logging.getLogger(__name__)
 _REPO = Path(__file__).resolve().parents[2]
@@ -84,7 +91,8 @@ class FullStackOptions:
     drop. takeoff_alt_m: m. timeout_s: per mission command, s. settle_s, steady_s: the
     daemon's ``hover.settle_s`` / ``hover.steady_s`` (s): the hover after offboard entry must
     have settled before the drop (the payload's weight makes the entry transient last
-    several seconds; the daemon's 2 s default drops in it)."""
+    several seconds; the daemon's 2 s default drops in it). max_attempts: flights per case
+    when the outcome is one of :data:`RETRY_CODES`."""
 
     design_file: Path
     plant: PlantConfig
@@ -102,6 +110,7 @@ class FullStackOptions:
     timeout_s: float = 90.0
     settle_s: float = 8.0
     steady_s: float = 2.0
+    max_attempts: int = 2
 
 
 def _toml_value(v: Any) -> str:
@@ -242,6 +251,11 @@ def fly_case_full(case: Case, opts: FullStackOptions) -> CaseResult:
         log=None if log_path is None else str(log_path),
         trace=trace,
         wall_time_s=time.monotonic() - t0,
+        health={
+            "code": rep.get("code"),
+            "missed_samples": rep.get("missed_samples"),
+            "max_sample_gap_s": rep.get("max_sample_gap_s"),
+        },
     )
     if not rep.get("accepted"):
         res.trace["refused"] = np.array([0.0])
@@ -293,13 +307,33 @@ def fly_cases_full(
     done = [0]
     lock = threading.Lock()
 
-    def one(case: Case) -> CaseResult:
+    def attempt(case: Case) -> CaseResult:
         try:
-            res = fly_case_full(case, opts)
+            return fly_case_full(case, opts)
         except Exception as exc:  # one failed case must not lose the others
             _LOG.error("%s failed: %s", case.name, exc)
             nan = float("nan")
-            res = CaseResult(case=case, l2_m=nan, max_dev_m=nan, ss_err_m=nan, log=f"failed: {exc}")
+            return CaseResult(
+                case=case,
+                l2_m=nan,
+                max_dev_m=nan,
+                ss_err_m=nan,
+                log=f"failed: {exc}",
+                health={"code": "failed"},
+            )
+
+    def one(case: Case) -> CaseResult:
+        res = attempt(case)
+        n = 1
+        while n < opts.max_attempts and res.health.get("code") in RETRY_CODES:
+            _LOG.warning("%s: %s (%s); flying it again", case.name, res.health["code"], res.log)
+            kept = opts.work_dir / f"{case.name}-attempt{n}"  # its files stay for inspection
+            shutil.rmtree(kept, ignore_errors=True)
+            with contextlib.suppress(OSError):
+                (opts.work_dir / case.name).rename(kept)
+            res = attempt(case)
+            n += 1
+        res.health["attempts"] = n
         with lock:
             done[0] += 1
             say(

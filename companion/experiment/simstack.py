@@ -53,6 +53,9 @@ class CaseResult:
     log: str | None
     trace: dict[str, FloatArray] = field(default_factory=dict)
     wall_time_s: float = 0.0
+    #: full stack: the daemon's loop health over the window (``missed_samples``,
+    #: ``max_sample_gap_s``), the reply ``code`` and the ``attempts`` flown
+    health: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         """The report's ``cases`` entry."""
@@ -65,6 +68,7 @@ class CaseResult:
             "ss_err_m": self.ss_err_m,
             "log": self.log,
             "wall_time_s": self.wall_time_s,
+            **self.health,
         }
 
 

@@ -77,6 +77,19 @@ def _f(x: Any, nd: int = 4) -> str:
     return f"{x:.{nd}f}"
 
 
+def _notes(report: dict[str, Any]) -> list[str]:
+    """The report's notes, and one per case flown more than once (full stack)."""
+    notes = list(report.get("notes", []))
+    for c in report["cases"]:
+        if c.get("attempts", 1) > 1:
+            label = c["dob"] + (f" ({c['method']})" if c.get("method") else "")
+            notes.append(
+                f"{c['mass_kg']:.3f} kg {label} was flown {c['attempts']} times: an earlier "
+                "flight did not complete (the stack, not the DOB, failed); its last flight is shown"
+            )
+    return notes
+
+
 def _case_rows(report: dict[str, Any]) -> list[list[str]]:
     rows = []
     for c in report["cases"]:
@@ -146,7 +159,7 @@ def markdown_table(report: dict[str, Any]) -> str:
     lines += md(_CASE_HEAD, _case_rows(report))
     lines += ["", "Ratios (* = default method):", ""]
     lines += md(_RATIO_HEAD, _ratio_rows(report))
-    lines += ["", COMPARE_NOTE, *("Note: " + n for n in report.get("notes", []))]
+    lines += ["", COMPARE_NOTE, *("Note: " + n for n in _notes(report))]
     return "\n".join(lines) + "\n"
 
 
@@ -163,5 +176,5 @@ def text_table(report: dict[str, Any]) -> str:
     lines += fmt(_CASE_HEAD, _case_rows(report))
     lines += ["", "Ratios (* = default method):"]
     lines += fmt(_RATIO_HEAD, _ratio_rows(report))
-    lines += ["", COMPARE_NOTE, *("Note: " + n for n in report.get("notes", []))]
+    lines += ["", COMPARE_NOTE, *("Note: " + n for n in _notes(report))]
     return "\n".join(lines) + "\n"

@@ -131,6 +131,14 @@ class DaemonLearningSource:
                 self._providers[meth] = LearningSignalProvider(design, self.predictor, self.cache)
             return self._providers[meth]
 
+    def warm_up(self, methods: tuple[str, ...] = ()) -> None:
+        """Build the providers of ``methods`` (default: the config's) now: the first one
+        imports the learning-filter design (scipy, cvxpy) and hashes the design, about a second
+        of CPU that holds the GIL in bursts. The service calls this at start, on the ground, so
+        that a ``drop`` in flight is a cache read and never stalls the control loop."""
+        for meth in methods or (self.config.control.method,):
+            self.provider(meth)
+
     def get(self, mass_kg: float, method: str | None = None) -> npt.NDArray[np.float64]:
         """d_l (DOB-channel units, one value per sample from the release) for ``mass_kg``;
         raises :class:`~companion.errors.OutOfRangeError` outside the trained mass range."""
