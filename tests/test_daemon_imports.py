@@ -33,3 +33,24 @@ def test_daemon_imports_no_torch_no_scipy() -> None:
         [sys.executable, "-c", _PROBE], capture_output=True, text=True, cwd=REPO, check=True
     )
     assert json.loads(out.stdout.strip().splitlines()[-1]) == []
+
+
+_WARM_PROBE = (
+    "import json, sys\n"
+    "from companion.daemon.config import load_config\n"
+    "from companion.predictor.provider import provider_for_daemon\n"
+    "src = provider_for_daemon(load_config(None))\n"
+    "src.warm_up()\n"
+    "heavy = ('torch', 'scipy', 'cvxpy', 'control', 'matplotlib')\n"
+    "print(json.dumps(sorted({m.split('.')[0] for m in sys.modules} & set(heavy))))\n"
+)
+
+
+def test_daemon_learning_source_warm_up_loads_scipy_but_not_the_solver() -> None:
+    """The start-up warm-up of the learning-signal source (a cache hit needs the design's
+    key: C's LTI form, which composes with scipy) loads scipy, never torch, cvxpy or
+    matplotlib; those stay for a cache miss (cvxpy) or training (torch)."""
+    out = subprocess.run(
+        [sys.executable, "-c", _WARM_PROBE], capture_output=True, text=True, cwd=REPO, check=True
+    )
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == ["scipy"]

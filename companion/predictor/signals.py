@@ -22,7 +22,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -33,11 +33,13 @@ from companion.control.augment import (
     simulate_actual_system,
     simulate_simulated_system,
 )
-from companion.control.learning import LearningDesign, design_learning_filter
 from companion.control.lti import DiscreteLTI, DiscreteTF
 from companion.errors import DesignError
 from companion.predictor.cache import CacheStatus, LearningSignal, SignalCache, design_hash
 from companion.predictor.inference import Predictor
+
+if TYPE_CHECKING:  # the design (scipy, cvxpy: ~90 MB) is imported on a cache miss only
+    from companion.control.learning import LearningDesign
 
 __all__ = [
     "LearningSignalProvider",
@@ -132,6 +134,8 @@ class SignalDesign:
     def learning(self) -> LearningDesign:
         """The learning filter, designed on first use (LMI or lifted solve)."""
         if self._learning is None:
+            from companion.control.learning import design_learning_filter
+
             t0 = time.perf_counter()
             kwargs = dict(self.params)
             if self.method == "lifted":
