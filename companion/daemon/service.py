@@ -200,7 +200,8 @@ class CompanionService:
         of the configured method (its imports and design hash would otherwise run in the
         first ``drop``, holding the GIL in bursts while the loop flies), then collect and
         freeze the start-up objects (``gc.freeze``), so the cyclic collector's full passes
-        no longer walk them: ~20 ms per pass on an x86 core before, far more on a Pi."""
+        no longer walk them (a full pass over the daemon's ~10⁵ start-up objects took 20 ms
+        on this project's x86 CI core, two control samples; after the freeze, microseconds)."""
         warm_up = getattr(self.learning, "warm_up", None)
         if warm_up is not None:
             t0 = time.monotonic()

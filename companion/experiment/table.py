@@ -77,14 +77,17 @@ def _f(x: Any, nd: int = 4) -> str:
     return f"{x:.{nd}f}"
 
 
+def _label(case: dict[str, Any]) -> str:
+    return str(case["dob"]) + (f" ({case['method']})" if case.get("method") else "")
+
+
 def _notes(report: dict[str, Any]) -> list[str]:
     """The report's notes, and one per case flown more than once (full stack)."""
     notes = list(report.get("notes", []))
     for c in report["cases"]:
         if c.get("attempts", 1) > 1:
-            label = c["dob"] + (f" ({c['method']})" if c.get("method") else "")
             notes.append(
-                f"{c['mass_kg']:.3f} kg {label} was flown {c['attempts']} times: an earlier "
+                f"{c['mass_kg']:.3f} kg {_label(c)} was flown {c['attempts']} times: an earlier "
                 "flight did not complete (the stack, not the DOB, failed); its last flight is shown"
             )
     return notes
@@ -93,11 +96,10 @@ def _notes(report: dict[str, Any]) -> list[str]:
 def _case_rows(report: dict[str, Any]) -> list[list[str]]:
     rows = []
     for c in report["cases"]:
-        label = c["dob"] + (f" ({c['method']})" if c.get("method") else "")
         rows.append(
             [
                 f"{c['mass_kg']:.3f}",
-                label,
+                _label(c),
                 _f(c["l2_m"]),
                 _f(_paper(c["mass_kg"], "l2_m", c["dob"])),
                 _f(c["max_dev_m"]),
