@@ -251,3 +251,25 @@ def test_experiment_full_stack_reflies_only_flights_the_stack_failed(
     md = markdown_table(report)
     assert "0.095 kg none was flown 2 times" in md
     assert "standard was flown" not in md
+
+
+def test_experiment_identify_rejects_a_p_hat_the_dob_cannot_use() -> None:
+    """An ARX fit of the position loop with a zero outside the unit circle (seen on the SITL,
+    held-out VAF 99.77 %) gives an unstable nominal DOB loop with the paper's 17 Hz Q, so the
+    order selection skips it; the position-mode Q of the experiment (1/(τs+1)³ at 2 Hz,
+    ``control.position_q_cutoff_hz``) makes the same P̂ usable."""
+    from companion.control.lti import DiscreteTF
+    from companion.daemon.dob_design import TfCoeffs, builtin_position_design
+    from companion.experiment.identify import design_q, dob_loop_stable
+
+    nmp = DiscreteTF.from_z_inverse(
+        [0.0, 0.0, -0.00222808488180411, 0.0027773333149033095],
+        [1.0, -1.9511963648491701, 0.9517643187162365, 0.0],
+        0.01,
+    )
+    assert np.any(np.abs(nmp.zeros()) > 1.0)
+    paper_q: TfCoeffs = builtin_position_design().q
+    assert not dob_loop_stable(nmp, None, paper_q)
+    q = design_q("position", 0.5, 0.01)
+    assert dob_loop_stable(nmp, None, q)
+    assert np.polyval(q.num[::-1], 1.0) / np.polyval(q.den[::-1], 1.0) == pytest.approx(1.0)

@@ -80,3 +80,21 @@ def test_simflight_drop_dob_runs_through_the_hover() -> None:
     assert np.mean(np.abs(d_o[k0 - 100 : k0])) > 5e-4  # running, not restarted at 0
     assert all(m["d_hat_l"] == 0.0 for m in dob[:k0])
     assert dob[k0]["d_hat_l"] == 1e-4  # d̂_l plays from the drop-command sample
+
+
+def test_simflight_position_mode_dob_holds_the_reference() -> None:
+    """Position mode (the paper's eq. (34) design, no C outside the DOB): the DOB's operating
+    point is the setpoint, so it removes the hover's altitude offset and the drop's, instead
+    of holding the altitude it was switched on at; and it beats no DOB after the release."""
+    err: dict[str, tuple[float, float]] = {}
+    for dob in ("none", "standard"):
+        f = fly_drop(DropFlightConfig(mass_kg=0.145, seed=3, mode="position", dob=dob))
+        rows = f.messages["/dob"]
+        t = np.array([m["t_s"] for m in rows])
+        e = np.array([m["z_m"] - m["z_ref_m"] for m in rows])
+        k0 = int(np.searchsorted(t, f.t_drop_s - 1e-9))
+        window = e[k0 : k0 + 770]
+        err[dob] = (float(np.mean(np.abs(e[k0 - 100 : k0]))), float(np.linalg.norm(window)))
+    hover_std, l2_std = err["standard"]
+    assert hover_std < 0.005  # within 5 mm of the reference in the last second of the hover
+    assert l2_std < 0.5 * err["none"][1]

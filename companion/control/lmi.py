@@ -318,7 +318,7 @@ def hinf_synthesize(
     plant: PlantLike,
     *,
     eps: float = 1e-9,
-    backoffs: tuple[float, ...] = (0.01, 0.03, 0.1, 0.3),
+    backoffs: tuple[float, ...] = (0.01, 0.03, 0.1, 0.3, 0.6, 1.0),
     solvers: tuple[str, ...] = ("CLARABEL", "SCS"),
 ) -> HinfSynthesis:
     """Full-order discrete-time H∞ controller minimising ‖T_zw‖∞ (see module docstring).

@@ -93,6 +93,9 @@ class ControlConfig(_Model):
     motor_lag_s: float = Field(0.03, gt=0.0, le=0.5)
     #: Q-filter cut-off of the built-in thrust-mode design, hertz.
     thrust_q_cutoff_hz: float = Field(2.0, gt=0.0, le=20.0)
+    #: Q-filter cut-off for a position-mode P̂ identified by ``companion experiment``, hertz
+    #: (the built-in position design keeps the paper's eq. (34) Q).
+    position_q_cutoff_hz: float = Field(2.0, gt=0.0, le=20.0)
     #: Vehicle mass with payload used by the built-in thrust-mode model, kg.
     vehicle_mass_kg: float = Field(1.35, gt=0.0)
     #: xy position hold of the thrust mode (PX4 MPC_XY_* defaults).

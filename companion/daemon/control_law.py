@@ -287,9 +287,15 @@ class ControlLaw:
             self._enable_dob(self._last_z if self._last_z is not None else self.z_ref_m)
 
     def _enable_dob(self, z_m: float) -> None:
+        """Start the observer in deviation variables about an operating point. Thrust mode:
+        where the vehicle is (C's integrator, outside the DOB, takes it to the reference).
+        Position mode: P̂ maps the altitude setpoint to the altitude with unit DC gain and no C
+        is outside the DOB, so the operating point is the setpoint itself (z_op = u_op = the
+        reference): an altitude offset at the switch-on is then a disturbance the DOB removes,
+        instead of an operating point it would hold."""
         self._dob.reset()
-        self._z_op = z_m
         self._u_op = self._last_u_a1
+        self._z_op = self._u_op if self.mode == "position" else z_m
 
     # ---------------------------------------------------------------- drop
     def begin_drop(

@@ -167,6 +167,16 @@ def _zoh(num_s: list[float], den_s: list[float], dt_s: float) -> TfCoeffs:
     return TfCoeffs.of(num_z, den_z)
 
 
+def lowpass_q(cutoff_hz: float, dt_s: float = 0.01) -> TfCoeffs:
+    """Q = 1/(τs+1)³ (τ = 1/(2π f_c)), ZOH at ``dt_s``: unit DC gain, relative degree 1
+    after ZOH, so M = Q·P̂⁻¹ is causal for a P̂ of relative degree ≤ 3 (in samples, after the
+    stable inverse)."""
+    if cutoff_hz <= 0.0:
+        raise DesignError(f"Q cutoff {cutoff_hz} Hz must be > 0")
+    tq = 1.0 / (2.0 * math.pi * cutoff_hz)
+    return _zoh([1.0], [tq**3, 3 * tq**2, 3 * tq, 1.0], dt_s)
+
+
 def builtin_thrust_design(
     *,
     hover_thrust: float,
@@ -187,8 +197,7 @@ def builtin_thrust_design(
         raise DesignError(f"hover thrust {hover_thrust} outside (0, 1)")
     k = G_M_S2 / hover_thrust
     p_hat = _zoh([k], [motor_lag_s, 1.0, 0.0, 0.0], dt_s)
-    tq = 1.0 / (2.0 * math.pi * q_cutoff_hz)
-    q = _zoh([1.0], [tq**3, 3 * tq**2, 3 * tq, 1.0], dt_s)
+    q = lowpass_q(q_cutoff_hz, dt_s)
     m, notes = inverse_with_q(p_hat, q, dt_s)
     notes = [
         f"P̂ = {k:.4g}/(s²({motor_lag_s:g}s+1)) ZOH at {dt_s:g} s (hover thrust {hover_thrust:.3f})",

@@ -289,6 +289,31 @@ def baseline_lti(
     return AltitudeController(gains, dt_s=dt_s).lti()
 
 
+def design_q(
+    mode: Mode, hover_thrust: float, dt_s: float, companion: CompanionConfig | None = None
+) -> TfCoeffs:
+    """The DOB's Q for a P̂ identified in ``mode``: 1/(τs+1)³ at the config's
+    ``control.thrust_q_cutoff_hz`` / ``control.position_q_cutoff_hz`` (the paper's first-order
+    Q, −3 dB at 17 Hz, made the position-mode DOB oscillate on the SITL: its M = Q·P̂⁻¹ has
+    a high-frequency gain of ~100 where the identified autopilot loop is least accurate)."""
+    from companion.daemon.dob_design import lowpass_q
+
+    c = (companion or CompanionConfig()).control
+    return lowpass_q(c.thrust_q_cutoff_hz if mode == "thrust" else c.position_q_cutoff_hz, dt_s)
+
+
+def dob_loop_stable(p_hat: DiscreteTF, c: DiscreteTF | None, q: TfCoeffs) -> bool:
+    """Whether the nominal DOB loop (P = P̂, M = Q·P̂⁻¹ from the stable inverse) is stable
+    with this Q: a P̂ whose inverse had to be approximated (a zero outside the unit circle,
+    e.g. an ARX fit of a fractional delay) can make it unstable, and the DOB cannot use it."""
+    from companion.control.analysis import check_design
+    from companion.control.dob import stable_inverse
+
+    q_tf = DiscreteTF.from_z_inverse(list(q.num), list(q.den), p_hat.dt_s)
+    inv = stable_inverse(p_hat, q_tf)
+    return bool(check_design(p_hat, c, inv.m, inv.q, n_grid=64).nominal_stable)
+
+
 def closed_loop_response(p_hat: DiscreteTF, c: DiscreteTF | None, r: FloatArray) -> FloatArray:
     """z of ``z = P̂{u}``, ``u = C{−z} + r`` from rest (``c=None``: ``u = r``)."""
     if c is None:
@@ -381,9 +406,17 @@ def identify(
     def size(o: tuple[int, int, int]) -> int:
         return int(tfs[o].den.size - 1 + np.flatnonzero(tfs[o].num).size)
 
-    best = min(
+    tied = sorted(
         (o for o, s in scores.items() if s >= top - vaf_tolerance), key=lambda o: (size(o), o)
     )
+    q = design_q(rec.mode, rec.hover_thrust, rec.dt_s, companion)
+    usable = [o for o in tied if dob_loop_stable(tfs[o], c, q)]
+    if usable:
+        best = usable[0]
+        skipped = tied[: tied.index(best)]
+    else:  # kept, and the design step's checks report the unstable DOB loop
+        best, skipped = tied[0], []
+        _LOG.warning("no candidate within the VAF tolerance gives a stable nominal DOB loop")
     tf = tfs[best]
     num, den = np.asarray(tf.num, dtype=float), np.asarray(tf.den, dtype=float)
     width = max(num.size, den.size)
@@ -396,7 +429,16 @@ def identify(
         f"{prefilter_hz:g} Hz Butterworth pre-filter)",
         f"held-out closed-loop VAF on the last {100 * holdout_fraction:.0f} % of the record",
         f"P̂ poles {np.round(tf.poles(), 4).tolist()}, zeros {np.round(tf.zeros(), 4).tolist()}",
+        f"order: the smallest within {vaf_tolerance:g} VAF points of the best whose nominal "
+        "DOB loop (this mode's Q, stable inverse) is stable",
+        *(
+            f"order {o} skipped: its nominal DOB loop is unstable (zeros "
+            f"{np.round(tfs[o].zeros(), 4).tolist()})"
+            for o in skipped
+        ),
     ]
+    if not usable:
+        notes.append("no candidate within the tolerance gives a stable nominal DOB loop")
     _LOG.info("identified P̂ order (na, nb, nk) = %s, held-out VAF %.2f %%", best, scores[best])
     return Identification(
         p_hat=p_hat,

@@ -53,7 +53,7 @@ __all__ = ["SCHEMA_VERSION", "ExperimentConfig", "case_seeds", "run_experiment"]
 _LOG = logging.getLogger(__name__)
 SCHEMA_VERSION = 1
 #: Bumped when a step's code changes what it produces (part of every artefact key).
-PIPELINE_VERSION = 2  # 2: the DOB runs through the hover (dataset flights)
+PIPELINE_VERSION = 3  # 2: the DOB runs through the hover (dataset flights); 3: DOB-usable P̂ order
 
 
 @dataclass(slots=True)
@@ -391,7 +391,7 @@ def _heldout_error(
 
     out: dict[str, float] = {}
     for r in results:
-        if r.case.dob != "standard" or not r.trace:
+        if r.case.dob != "standard" or "t_s" not in r.trace:  # refused: no flight trace
             continue
         tr = r.trace
         key = f"{method}_{r.case.mass_kg:.4f}_d_p"

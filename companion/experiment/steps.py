@@ -40,11 +40,9 @@ from companion.daemon.config import CompanionConfig
 from companion.daemon.dob_design import (
     DobDesign,
     TfCoeffs,
-    builtin_position_design,
-    builtin_thrust_design,
 )
 from companion.experiment.artefacts import file_sha256
-from companion.experiment.identify import Mode, baseline_lti
+from companion.experiment.identify import Mode, baseline_lti, design_q
 from sitl.config import PlantConfig
 
 __all__ = [
@@ -101,12 +99,7 @@ def design_step(
 ) -> dict[str, Any]:
     """Step 2 (module docstring). Returns the ``design`` summary of the report."""
     dt = companion.control.sample_time_s
-    if mode == "thrust":
-        q_c = builtin_thrust_design(
-            hover_thrust=hover_thrust, dt_s=dt, q_cutoff_hz=companion.control.thrust_q_cutoff_hz
-        ).q
-    else:
-        q_c = builtin_position_design(dt_s=dt).q
+    q_c = design_q(mode, hover_thrust, dt, companion)
     p_tf = _tf(p_hat, dt)
     inv = stable_inverse(p_tf, _tf(q_c, dt))
     design = DobDesign(
