@@ -273,3 +273,31 @@ def test_experiment_identify_rejects_a_p_hat_the_dob_cannot_use() -> None:
     q = design_q("position", 0.5, 0.01)
     assert dob_loop_stable(nmp, None, q)
     assert np.polyval(q.num[::-1], 1.0) / np.polyval(q.den[::-1], 1.0) == pytest.approx(1.0)
+
+
+@pytest.mark.train
+@pytest.mark.slow
+def test_experiment_sim_position_mode(tmp_path: Path) -> None:
+    """``--mode position`` end to end on the sim stack (identify, all three learning-filter
+    designs, dataset, training, flights): the design is a stable DOB loop, the standard DOB
+    is a fair one and the lifted hybrid beats it, with a reduced dataset and training."""
+    pytest.importorskip("torch")
+    from companion.experiment.pipeline import ExperimentConfig, run_experiment
+
+    cfg = ExperimentConfig(
+        out_dir=tmp_path / "out",
+        masses=[0.145],
+        stack="sim",
+        mode="position",
+        methods=["paper", "weighted", "lifted"],
+        n_dataset=20,
+        train_iterations=150,
+        progress=False,
+        figures=False,
+    )
+    rep = run_experiment(cfg)
+    _check_schema(rep)
+    assert rep["design"]["checks"]["nominal_stable"]
+    l2 = {(c["dob"], c["method"]): c["l2_m"] for c in rep["cases"]}
+    assert l2[("standard", None)] < 0.35 * l2[("none", None)]
+    assert l2[("hybrid", "lifted")] < 0.5 * l2[("standard", None)]
