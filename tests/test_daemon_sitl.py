@@ -211,7 +211,12 @@ def test_daemon_sitl_land_sigterm_and_log(px4_flight: Flight) -> None:
 
 @pytest.mark.parametrize(
     ("autopilot", "mode", "dob"),
-    [("px4", "position", "none"), ("ardupilot", "thrust", "standard"), ("px4", "thrust", "hybrid")],
+    [
+        ("px4", "position", "none"),
+        ("px4", "position", "standard"),
+        ("ardupilot", "thrust", "standard"),
+        ("px4", "thrust", "hybrid"),
+    ],
 )
 def test_daemon_sitl_flavours_and_settings(
     tmp_path: Path, plant_file: Path, autopilot: str, mode: str, dob: str
