@@ -29,7 +29,7 @@ _RSS_CODE = {
         "p = Predictor.load(); p.predict(0.095)\n"
     ),
     "signal_path": (
-        "from companion.daemon.config import CompanionConfig\n"
+        "from companion.config import CompanionConfig\n"
         "from companion.predictor.inference import Predictor\n"
         "from companion.predictor.provider import signal_design_for_config\n"
         "from companion.predictor.signals import compute_learning_signal\n"
@@ -66,7 +66,7 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=50)
     args = ap.parse_args()
 
-    from companion.daemon.config import CompanionConfig
+    from companion.config import CompanionConfig
     from companion.predictor.cache import SignalCache
     from companion.predictor.inference import Predictor
     from companion.predictor.provider import signal_design_for_config

@@ -4,7 +4,7 @@ One call to :func:`fly_drop` does what the daemon does on a real drone, with the
 (``sitl.vehicle.SimVehicle``) stepped in the same process instead of MAVLink and zenoh:
 
 1. arm, NAV_TAKEOFF to ``hover_alt_m`` (PX4 hold), wait ``takeoff_s``;
-2. engage the :class:`~companion.daemon.control_law.ControlLaw` bumplessly at the current pose
+2. engage the :class:`~companion.control.law.ControlLaw` bumplessly at the current pose
    with the flight's DOB setting ``dob`` active (deviation variables, zero state), stream
    setpoints for 0.3 s, switch to offboard and hover ``settle_s`` — as the daemon does: the DOB
    configured for the drop runs from offboard entry, so it has absorbed the hover's offset
@@ -39,9 +39,9 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-from companion.daemon.config import CompanionConfig, DobMode
-from companion.daemon.control_law import ControlLaw, Setpoint
-from companion.daemon.dob_design import DobDesign, design_for_mode
+from companion.config import CompanionConfig, DobMode
+from companion.control.design import DobDesign, design_for_mode
+from companion.control.law import ControlLaw, Setpoint
 from companion.predictor.labels import DropTrace, trace_from_messages
 from sitl import mav
 from sitl.config import PlantConfig
@@ -189,7 +189,7 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
         motor_lag_s=comp.control.motor_lag_s,
         q_cutoff_hz=comp.control.thrust_q_cutoff_hz,
     )
-    law = ControlLaw(comp, design, hover_thrust=hover)
+    law = ControlLaw(comp.law_config(), design, hover_thrust=hover)
     snapshot = {
         "source": "companion.simflight",
         "companion": comp.model_dump(mode="json"),

@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from companion.daemon.config import CompanionConfig, ControlConfig, load_config
-from companion.daemon.control_law import ControlLaw
-from companion.daemon.dob_design import (
+from companion.config import CompanionConfig, ControlConfig, load_config
+from companion.control.design import (
     builtin_position_design,
     builtin_thrust_design,
     design_for_mode,
     load_design_file,
 )
+from companion.control.law import ControlLaw
 from companion.metrics import compute_drop_metrics
 
 G = 9.80665
@@ -39,7 +39,9 @@ class _ThrustPlant:
 
 def _fly(dob: str, *, drop_at_s: float = 3.0, noise_m: float = 0.0005, seed: int = 1):
     cfg = load_config(None)
-    law = ControlLaw(cfg, design_for_mode("thrust", hover_thrust=0.5), hover_thrust=0.5)
+    law = ControlLaw(
+        cfg.law_config(), design_for_mode("thrust", hover_thrust=0.5), hover_thrust=0.5
+    )
     law.set_reference(z_ref_m=1.0, x_m=0.0, y_m=0.0, yaw_deg=0.0)
     plant = _ThrustPlant()
     law.engage(z_m=plant.z, xy_m=(0.0, 0.0))
@@ -84,7 +86,7 @@ def test_control_law_standard_beats_none() -> None:
 def test_control_law_bumpless_dob_enable() -> None:
     """Enabling the DOB in a steady hover leaves the thrust command continuous."""
     cfg = load_config(None)
-    law = ControlLaw(cfg, builtin_thrust_design(hover_thrust=0.5), hover_thrust=0.5)
+    law = ControlLaw(cfg.law_config(), builtin_thrust_design(hover_thrust=0.5), hover_thrust=0.5)
     law.set_reference(z_ref_m=1.0, x_m=0.0, y_m=0.0, yaw_deg=0.0)
     plant = _ThrustPlant(hover=0.5)
     law.engage(z_m=1.0, xy_m=(0.0, 0.0), thrust_norm=0.52)  # trim differs from hover param
@@ -105,7 +107,7 @@ def test_control_law_bumpless_dob_enable() -> None:
 def test_control_law_hybrid_learning_signal_starts_at_release() -> None:
     """Hybrid: d̂_l is 0 before begin_drop and plays sample 0 on the next step."""
     cfg = load_config(None)
-    law = ControlLaw(cfg, builtin_thrust_design(hover_thrust=0.5), hover_thrust=0.5)
+    law = ControlLaw(cfg.law_config(), builtin_thrust_design(hover_thrust=0.5), hover_thrust=0.5)
     law.set_reference(z_ref_m=1.0, x_m=0.0, y_m=0.0, yaw_deg=0.0)
     law.engage(z_m=1.0, xy_m=(0.0, 0.0))
     assert law.step(1.0, (0.0, 0.0), 0.0).dob.d_hat_l == 0.0
@@ -119,7 +121,7 @@ def test_control_law_hybrid_learning_signal_starts_at_release() -> None:
 def test_control_law_lost_frames_keep_learning_signal_on_time() -> None:
     """A gap in the mocap seq skips the d̂_l samples that were due meanwhile (and counts them)."""
     cfg = load_config(None)
-    law = ControlLaw(cfg, builtin_thrust_design(hover_thrust=0.5), hover_thrust=0.5)
+    law = ControlLaw(cfg.law_config(), builtin_thrust_design(hover_thrust=0.5), hover_thrust=0.5)
     law.set_reference(z_ref_m=1.0, x_m=0.0, y_m=0.0, yaw_deg=0.0)
     law.engage(z_m=1.0, xy_m=(0.0, 0.0))
     law.step(1.0, (0.0, 0.0), 0.0, seq=100)
@@ -135,7 +137,7 @@ def test_control_law_standard_to_hybrid_keeps_observer_state() -> None:
     """Standard → hybrid at the release keeps the observer (its absorbed offset stays in the
     command, no step); only d̂_l is added. Hybrid → standard stops d̂_l, state kept."""
     cfg = load_config(None)
-    law = ControlLaw(cfg, builtin_thrust_design(hover_thrust=0.5), hover_thrust=0.5)
+    law = ControlLaw(cfg.law_config(), builtin_thrust_design(hover_thrust=0.5), hover_thrust=0.5)
     law.set_reference(z_ref_m=1.0, x_m=0.0, y_m=0.0, yaw_deg=0.0)
     plant = _ThrustPlant(hover=0.53)  # hover thrust 0.53: an offset the DOB absorbs
     law.set_dob("standard")
@@ -161,7 +163,7 @@ def test_control_law_standard_to_hybrid_keeps_observer_state() -> None:
 def test_control_law_position_mode_shifts_z_setpoint() -> None:
     """Position mode: u_a1 = z_ref, the NED z setpoint is −(z_ref − d̂_a), xy held."""
     cfg = CompanionConfig(control=ControlConfig(mode="position"))
-    law = ControlLaw(cfg, builtin_position_design(), hover_thrust=0.5)
+    law = ControlLaw(cfg.law_config(), builtin_position_design(), hover_thrust=0.5)
     law.set_reference(z_ref_m=1.0, x_m=0.5, y_m=0.25, yaw_deg=30.0)
     law.engage(z_m=1.0, xy_m=(0.5, 0.25))
     law.set_dob("standard")
@@ -180,7 +182,7 @@ def test_control_law_xy_hold_tilts_toward_target() -> None:
     """Thrust mode: 0.2 m north of target (mocap x) gives nose-down-backwards → positive pitch,
     1 m east-offset within the tilt limit."""
     cfg = load_config(None)
-    law = ControlLaw(cfg, builtin_thrust_design(hover_thrust=0.5), hover_thrust=0.5)
+    law = ControlLaw(cfg.law_config(), builtin_thrust_design(hover_thrust=0.5), hover_thrust=0.5)
     law.set_reference(z_ref_m=1.0, x_m=0.0, y_m=0.0, yaw_deg=0.0)
     law.engage(z_m=1.0, xy_m=(0.2, 0.0))
     out = law.step(1.0, (0.2, 0.0), 0.0)
@@ -240,7 +242,9 @@ def _sim_drop(dob: str, mode: str = "thrust") -> float:
     v.step(10.0)
     hover = float(v.params.get("MPC_THR_HOVER"))
     cfg = CompanionConfig(control=ControlConfig(mode=mode))  # type: ignore[arg-type]
-    law = ControlLaw(cfg, design_for_mode(mode, hover_thrust=hover), hover_thrust=hover)  # type: ignore[arg-type]
+    law = ControlLaw(
+        cfg.law_config(), design_for_mode(mode, hover_thrust=hover), hover_thrust=hover
+    )  # type: ignore[arg-type]
     v.mocap_poses()
     poses = []
     while not poses:
@@ -287,7 +291,7 @@ def test_control_law_numpy_zoh_matches_scipy() -> None:
     """The numpy ZOH of the built-in design equals scipy.signal.cont2discrete (1e-9)."""
     from scipy import signal
 
-    from companion.daemon.dob_design import _zoh
+    from companion.control.design import _zoh
 
     for num, den in (([19.6], [0.03, 1.0, 0.0, 0.0]), ([1.0], [2e-4, 0.02, 0.3, 1.0])):
         ref_n, ref_d, _ = signal.cont2discrete((num, den), 0.01, method="zoh")

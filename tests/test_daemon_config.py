@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.daemon.config import default_log_directory, load_config
+from companion.config import default_log_directory, load_config
 from companion.errors import ConfigError
 
 

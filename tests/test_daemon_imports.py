@@ -12,11 +12,12 @@ REPO = Path(__file__).resolve().parent.parent
 _PROBE = (
     "import json, sys\n"
     "import companion.daemon.service, companion.daemon.run_cli\n"
-    "from companion.daemon.config import load_config\n"
-    "from companion.daemon.control_law import ControlLaw\n"
-    "from companion.daemon.dob_design import design_for_mode\n"
+    "from companion.config import load_config\n"
+    "from companion.control.law import ControlLaw\n"
+    "from companion.control.design import design_for_mode\n"
     "cfg = load_config(None)\n"
-    "law = ControlLaw(cfg, design_for_mode('thrust', hover_thrust=0.5), hover_thrust=0.5)\n"
+    "law = ControlLaw(cfg.law_config(), design_for_mode('thrust', hover_thrust=0.5),\n"
+    "                 hover_thrust=0.5)\n"
     "law.engage(z_m=1.0, xy_m=(0.0, 0.0))\n"
     "law.set_dob('standard')\n"
     "for k in range(100):\n"
@@ -37,7 +38,7 @@ def test_daemon_imports_no_torch_no_scipy() -> None:
 
 _WARM_PROBE = (
     "import json, sys\n"
-    "from companion.daemon.config import load_config\n"
+    "from companion.config import load_config\n"
     "from companion.predictor.provider import provider_for_daemon\n"
     "src = provider_for_daemon(load_config(None))\n"
     "src.warm_up()\n"

@@ -9,14 +9,16 @@ from typing import Any
 
 import pytest
 
-from companion.daemon.config import load_config
-from companion.daemon.control_law import ControlLaw
-from companion.daemon.dob_design import design_for_mode
+from companion.config import load_config
+from companion.control.design import design_for_mode
+from companion.control.law import ControlLaw
 
 
 def _law(dob: str = "none") -> ControlLaw:
     cfg = load_config(None)
-    law = ControlLaw(cfg, design_for_mode("thrust", hover_thrust=0.5), hover_thrust=0.5)
+    law = ControlLaw(
+        cfg.law_config(), design_for_mode("thrust", hover_thrust=0.5), hover_thrust=0.5
+    )
     law.set_reference(z_ref_m=1.0, x_m=0.0, y_m=0.0, yaw_deg=0.0)
     law.engage(z_m=1.0, xy_m=(0.0, 0.0))
     law.set_dob(dob)  # type: ignore[arg-type]
@@ -27,7 +29,7 @@ def test_limits_thrust_and_anti_windup_fire() -> None:
     """A 3 m altitude error saturates the thrust at limits.thrust_max with anti-windup on;
     the command never leaves [thrust_min, thrust_max]."""
     law = _law()
-    lim = law.config.limits
+    lim = load_config(None).limits
     outs = [law.step(-2.0, (0.0, 0.0), k * 0.01) for k in range(200)]
     thrusts = [o.setpoint.thrust_norm for o in outs]
     assert max(thrusts) == pytest.approx(lim.thrust_max)
@@ -42,7 +44,7 @@ def test_limits_dob_magnitude_and_rate() -> None:
     """A large unmodelled disturbance (z pinned 1 m low) drives d̂ into its limits: |d̂_a| ≤
     thrust_dob_max_abs and its change per sample ≤ max_rate·Ts; ``dob`` is reported."""
     law = _law("standard")
-    lim = law.config.limits
+    lim = load_config(None).limits
     outs = [law.step(0.0 - 0.01 * k, (0.0, 0.0), k * 0.01) for k in range(300)]
     d_a = [o.dob.d_hat_a for o in outs]
     assert max(abs(v) for v in d_a) <= lim.thrust_dob_max_abs + 1e-12

@@ -258,8 +258,8 @@ def test_experiment_identify_rejects_a_p_hat_the_dob_cannot_use() -> None:
     held-out VAF 99.77 %) gives an unstable nominal DOB loop with the paper's 17 Hz Q, so the
     order selection skips it; the position-mode Q of the experiment (1/(τs+1)³ at 2 Hz,
     ``control.position_q_cutoff_hz``) makes the same P̂ usable."""
+    from companion.control.design import TfCoeffs, builtin_position_design
     from companion.control.lti import DiscreteTF
-    from companion.daemon.dob_design import TfCoeffs, builtin_position_design
     from companion.experiment.identify import design_q, dob_loop_stable
 
     nmp = DiscreteTF.from_z_inverse(

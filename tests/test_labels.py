@@ -9,7 +9,7 @@ import pytest
 
 from companion.predictor.labels import DropTrace, LabelConfig, compute_label, lifted_model
 
-# Thrust-mode P̂ as the daemon builds it (companion.daemon.dob_design.builtin_thrust_design,
+# Thrust-mode P̂ as the daemon builds it (companion.control.design.builtin_thrust_design,
 # hover thrust 0.5, motor lag 30 ms, ZOH at 10 ms), copied so this test has no dependency.
 P_NUM = [0.0, 0.00010045580168949186, 0.0003704792850398597, 8.504055790303777e-05]
 P_DEN = [1.0, -2.716531310573789, 2.4330626211475783, -0.7165313105737892]

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from companion.config import CompanionConfig
 from companion.control.augment import simulate_actual_system, simulate_simulated_system
-from companion.daemon.config import CompanionConfig
 from companion.errors import OutOfRangeError
 from companion.predictor.cache import CacheStatus, SignalCache
 from companion.predictor.inference import Predictor
@@ -114,8 +114,8 @@ def test_signals_precompute_cli_fills_cache(tmp_path: Path) -> None:
 def test_signals_daemon_source_uses_predictor_config_and_bind(tmp_path: Path) -> None:
     """The daemon source loads ``[predictor] weights`` and caches in ``cache_dir`` (relative
     paths from the config file); ``bind`` sets the control law's design and hover thrust."""
-    from companion.daemon.config import load_config
-    from companion.daemon.dob_design import design_for_mode
+    from companion.config import load_config
+    from companion.control.design import design_for_mode
     from companion.predictor.provider import provider_for_daemon
     from companion.predictor.weights_io import DEFAULT_WEIGHTS_PATH
 

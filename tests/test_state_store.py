@@ -10,13 +10,13 @@ from pathlib import Path
 
 import pytest
 
+from companion.config import default_state_directory
 from companion.daemon.state_store import (
     STATE_FILENAME,
     PayloadState,
     StateStore,
     StateStoreError,
     VehicleState,
-    default_state_directory,
 )
 
 NOW_S = 1_767_225_600.0

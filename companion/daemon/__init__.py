@@ -1,7 +1,7 @@
 """The companion daemon (issue 5): config, control law, mocap input, vehicle link, service.
 
 Re-exports are lazy so that importing one submodule (``companion.daemon.auth`` from the
-mission client, ``companion.daemon.control_law`` from the simulation) does not load MAVSDK,
+mission client, ``companion.control.law`` from the simulation) does not load MAVSDK,
 zenoh or the rest of the daemon.
 """
 
@@ -24,13 +24,13 @@ __all__ = [
 ]
 
 _WHERE = {
-    "CompanionConfig": "companion.daemon.config",
-    "load_config": "companion.daemon.config",
-    "ControlLaw": "companion.daemon.control_law",
-    "ControlOutput": "companion.daemon.control_law",
-    "Setpoint": "companion.daemon.control_law",
-    "DobDesign": "companion.daemon.dob_design",
-    "design_for_mode": "companion.daemon.dob_design",
+    "CompanionConfig": "companion.config",
+    "load_config": "companion.config",
+    "ControlLaw": "companion.control.law",
+    "ControlOutput": "companion.control.law",
+    "Setpoint": "companion.control.law",
+    "DobDesign": "companion.control.design",
+    "design_for_mode": "companion.control.design",
     "MocapInput": "companion.daemon.mocap_input",
     "VehicleLink": "companion.daemon.vehicle_link",
     "CompanionService": "companion.daemon.service",

@@ -12,7 +12,7 @@ import argparse
 import json
 from pathlib import Path
 
-from companion.daemon.config import load_config
+from companion.config import load_config
 from companion.daemon.state_store import StateStore, StateStoreError
 from companion.errors import CompanionError
 

@@ -14,7 +14,7 @@ import logging
 import signal
 from pathlib import Path
 
-from companion.daemon.config import CompanionConfig, load_config
+from companion.config import CompanionConfig, load_config
 from companion.daemon.drop import LearningSignalSource
 from companion.errors import CompanionError
 

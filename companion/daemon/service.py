@@ -44,9 +44,9 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-from companion.daemon.config import CompanionConfig
-from companion.daemon.control_law import ControlLaw, ControlOutput
-from companion.daemon.dob_design import design_for_mode
+from companion.config import CompanionConfig
+from companion.control.design import design_for_mode
+from companion.control.law import ControlLaw, ControlOutput
 from companion.daemon.drop import LearningSignalSource, run_drop
 from companion.daemon.mission_api import MissionApiServer
 from companion.daemon.mocap_input import MocapInput, ReceivedPose
@@ -156,7 +156,7 @@ class CompanionService:
             motor_lag_s=cfg.control.motor_lag_s,
             q_cutoff_hz=cfg.control.thrust_q_cutoff_hz,
         )
-        self.law = ControlLaw(cfg, design, hover_thrust=self.vehicle.hover_thrust)
+        self.law = ControlLaw(cfg.law_config(), design, hover_thrust=self.vehicle.hover_thrust)
         bind = getattr(self.learning, "bind", None)
         if bind is not None:
             bind(design, self.vehicle.hover_thrust)

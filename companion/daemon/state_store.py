@@ -65,7 +65,6 @@ __all__ = [
     "StateStore",
     "StateStoreError",
     "VehicleState",
-    "default_state_directory",
 ]
 
 logger = logging.getLogger(__name__)
@@ -134,16 +133,6 @@ class _Record(BaseModel):
 def _digest(fields: Mapping[str, Any]) -> str:
     canonical = json.dumps(fields, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(canonical.encode()).hexdigest()
-
-
-def default_state_directory(env: Mapping[str, str] | None = None) -> Path:
-    """``$STATE_DIRECTORY`` (first entry) under systemd, else ``$XDG_STATE_HOME/companion``
-    (``~/.local/state/companion``)."""
-    env = os.environ if env is None else env
-    if env.get("STATE_DIRECTORY"):
-        return Path(env["STATE_DIRECTORY"].split(":")[0])
-    base = env.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
-    return Path(base) / "companion"
 
 
 class StateStore:

@@ -55,7 +55,7 @@ from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync, PositionNed
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from companion.daemon.config import CompanionConfig
+from companion.config import CompanionConfig
 from companion.errors import VehicleLinkError
 from companion.pose import Pose
 from companion.tasks import cancel_and_wait

@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from companion.control.design import DobDesign
 from companion.control.lti import DiscreteLTI, DiscreteSS, DiscreteTF
-from companion.daemon.dob_design import DobDesign
 from companion.experiment.simstack import CaseResult
 
 __all__ = ["write_figures"]

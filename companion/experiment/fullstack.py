@@ -268,7 +268,7 @@ def prefill_signals(cases: list[Case], opts: FullStackOptions) -> dict[str, floa
     hybrid case with the daemon's own provider and config (what ``companion precompute``
     does), so no daemon solves an LMI while another vehicle flies in real time. Returns the
     seconds per ``method@mass``."""
-    from companion.daemon.config import CompanionConfig
+    from companion.config import CompanionConfig
     from companion.predictor.cache import SignalCache
     from companion.predictor.provider import DaemonLearningSource
 

@@ -1,7 +1,7 @@
 """Step 1: identify P̂ from an excitation flight in the in-process SITL (paper section 4.1).
 
 Excitation flight (:func:`fly_excitation`)
-    The vehicle takes off, the daemon's :class:`~companion.daemon.control_law.ControlLaw`
+    The vehicle takes off, the daemon's :class:`~companion.control.law.ControlLaw`
     takes over (baseline C, **DOB off**) and hovers; then an excitation ``r(k)`` is added on the
     DOB's injection channel ``u`` (thrust mode: normalised collective-thrust deviation; position
     mode: the altitude setpoint, m) — exactly where the DOB's ``−d̂_a`` enters, so P̂ is the
@@ -41,12 +41,12 @@ import numpy as np
 import numpy.typing as npt
 from scipy import signal
 
+from companion.config import CompanionConfig
 from companion.control.baseline import AltitudeController, AltitudeGains
+from companion.control.design import TfCoeffs, design_for_mode
+from companion.control.law import ControlLaw
 from companion.control.lti import DiscreteTF
 from companion.control.rls import ArxModel, fit_arx, vaf
-from companion.daemon.config import CompanionConfig
-from companion.daemon.control_law import ControlLaw
-from companion.daemon.dob_design import TfCoeffs, design_for_mode
 from companion.simflight import send_setpoint
 from sitl import mav
 from sitl.config import PlantConfig
@@ -208,7 +208,9 @@ def fly_excitation(
     v = SimVehicle(plant, autopilot="px4")
     hover = float(v.params.get("MPC_THR_HOVER"))
     dt = comp.control.sample_time_s
-    law = ControlLaw(comp, design_for_mode(mode, hover_thrust=hover, dt_s=dt), hover_thrust=hover)
+    law = ControlLaw(
+        comp.law_config(), design_for_mode(mode, hover_thrust=hover, dt_s=dt), hover_thrust=hover
+    )
     r = excitation_signal(cfg, mode, dt)
     if v.handle_command_long(mav.MAV_CMD_COMPONENT_ARM_DISARM, [1, 0, 0, 0, 0, 0, 0]) != 0:
         raise RuntimeError("SITL refused to arm")
@@ -296,7 +298,7 @@ def design_q(
     ``control.thrust_q_cutoff_hz`` / ``control.position_q_cutoff_hz`` (the paper's first-order
     Q, −3 dB at 17 Hz, made the position-mode DOB oscillate on the SITL: its M = Q·P̂⁻¹ has
     a high-frequency gain of ~100 where the identified autopilot loop is least accurate)."""
-    from companion.daemon.dob_design import lowpass_q
+    from companion.control.design import lowpass_q
 
     c = (companion or CompanionConfig()).control
     return lowpass_q(c.thrust_q_cutoff_hz if mode == "thrust" else c.position_q_cutoff_hz, dt_s)

@@ -30,7 +30,7 @@ import numpy as np
 import numpy.typing as npt
 from tqdm import tqdm
 
-from companion.daemon.dob_design import DobDesign
+from companion.control.design import DobDesign
 from companion.experiment.simstack import Case, fly_cases_sim
 from sitl.config import PlantConfig
 

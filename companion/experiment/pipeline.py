@@ -29,8 +29,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from companion.daemon.config import CompanionConfig
-from companion.daemon.dob_design import TfCoeffs
+from companion.config import CompanionConfig
+from companion.control.design import TfCoeffs
 from companion.experiment.artefacts import ArtefactStore, StepDir, file_sha256
 from companion.experiment.identify import (
     ExcitationConfig,

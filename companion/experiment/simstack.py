@@ -1,6 +1,6 @@
 """Step 6 in-process (``--stack sim``): the drops flown by :func:`companion.simflight.fly_drop`.
 
-The same :class:`~companion.daemon.control_law.ControlLaw`, design and learning signals as the
+The same :class:`~companion.control.law.ControlLaw`, design and learning signals as the
 daemon, the SITL vehicle stepped in the same process, faster than real time; metrics by
 :func:`companion.metrics.compute_drop_metrics` (the daemon's definitions). Every case of one
 mass uses the same plant seed, so none, standard and hybrid see the same mocap noise and
@@ -18,7 +18,7 @@ import numpy as np
 import numpy.typing as npt
 from tqdm import tqdm
 
-from companion.daemon.dob_design import DobDesign
+from companion.control.design import DobDesign
 from sitl.config import PlantConfig
 
 __all__ = ["Case", "CaseResult", "case_trace", "fly_cases_sim", "make_cases"]

@@ -32,15 +32,15 @@ import numpy as np
 import numpy.typing as npt
 from tqdm import tqdm
 
+from companion.config import CompanionConfig
 from companion.control.analysis import check_design
-from companion.control.dob import stable_inverse
-from companion.control.learning import LearningDesign
-from companion.control.lti import DiscreteSS, DiscreteTF
-from companion.daemon.config import CompanionConfig
-from companion.daemon.dob_design import (
+from companion.control.design import (
     DobDesign,
     TfCoeffs,
 )
+from companion.control.dob import stable_inverse
+from companion.control.learning import LearningDesign
+from companion.control.lti import DiscreteSS, DiscreteTF
 from companion.experiment.artefacts import file_sha256
 from companion.experiment.identify import Mode, baseline_lti, design_q
 from sitl.config import PlantConfig
@@ -152,7 +152,7 @@ def design_step(
 
 def load_design(path: Path, mode: Mode) -> DobDesign:
     """The design written by :func:`design_step`."""
-    from companion.daemon.dob_design import load_design_file
+    from companion.control.design import load_design_file
 
     d = load_design_file(path, mode)
     if d is None:

@@ -54,7 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Compute every missing mass; print hit/miss counts and timings."""
-    from companion.daemon.config import load_config
+    from companion.config import load_config
     from companion.predictor.cache import SignalCache
     from companion.predictor.inference import Predictor
     from companion.predictor.provider import signal_design_for_config

@@ -34,8 +34,8 @@ def signal_design_for_config(
     cfg: Any, *, hover_thrust: float, method: str | None = None
 ) -> SignalDesign:
     """The :class:`SignalDesign` the daemon's ControlLaw runs with for ``cfg``
-    (a :class:`~companion.daemon.config.CompanionConfig`)."""
-    from companion.daemon.dob_design import design_for_mode
+    (a :class:`~companion.config.CompanionConfig`)."""
+    from companion.control.design import design_for_mode
     from companion.predictor.signals import SignalDesign
 
     c = cfg.control
@@ -88,7 +88,7 @@ class DaemonLearningSource:
         self._lock = threading.Lock()
 
     def bind(self, design: Any, hover_thrust: float) -> None:
-        """Use the control law's DOB design (a :class:`~companion.daemon.dob_design.DobDesign`)
+        """Use the control law's DOB design (a :class:`~companion.control.design.DobDesign`)
         and the autopilot's hover thrust (normalised) the service read; called by the service
         once both are known. Rebuilds the designs."""
         with self._lock:

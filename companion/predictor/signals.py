@@ -96,7 +96,7 @@ class SignalDesign:
         params: dict[str, Any] | None = None,
         n_steps: int = 770,
     ) -> SignalDesign:
-        """From a daemon :class:`~companion.daemon.dob_design.DobDesign`; C is the daemon's
+        """From a daemon :class:`~companion.control.design.DobDesign`; C is the daemon's
         PX4-style altitude controller in its exact LTI form (thrust mode) or none (position)."""
         dt = float(design.dt_s)
 

@@ -17,12 +17,16 @@ from __future__ import annotations
 import math
 import os
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from companion.errors import ConfigError
+
+if TYPE_CHECKING:
+    from companion.control.law import LawConfig
 
 __all__ = [
     "AuthConfig",
@@ -41,6 +45,7 @@ __all__ = [
     "VehicleConfig",
     "ZenohConfig",
     "default_log_directory",
+    "default_state_directory",
     "load_config",
 ]
 
@@ -246,9 +251,39 @@ class CompanionConfig(_Model):
 
     @property
     def state_directory(self) -> Path:
-        from companion.daemon.state_store import default_state_directory
-
         return self.state.directory or default_state_directory()
+
+    def law_config(self) -> LawConfig:
+        """The control law's settings (:class:`companion.control.law.LawConfig`) from this
+        config: the DOB limits of the configured mode, thrust and tilt limits, xy gains."""
+        from companion.control.dob import DobLimits
+        from companion.control.law import LawConfig, XyHoldGains
+
+        c, lim = self.control, self.limits
+        if c.mode == "thrust":
+            dob_limits = DobLimits(
+                max_abs=lim.thrust_dob_max_abs, max_rate_per_s=lim.thrust_dob_max_rate_per_s
+            )
+        else:
+            dob_limits = DobLimits(
+                max_abs=lim.position_dob_max_abs_m, max_rate_per_s=lim.position_dob_max_rate_m_s
+            )
+        return LawConfig(
+            mode=c.mode,
+            dob_limits=dob_limits,
+            xy=XyHoldGains(
+                p=c.xy_p,
+                vel_p=c.xy_vel_p,
+                vel_i=c.xy_vel_i,
+                vel_d=c.xy_vel_d,
+                vel_max_m_s=c.xy_vel_max_m_s,
+            ),
+            thrust_min=lim.thrust_min,
+            thrust_max=lim.thrust_max,
+            max_tilt_deg=lim.max_tilt_deg,
+            default_alt_m=self.hover.default_alt_m,
+            window_s=self.payload.window_s,
+        )
 
     def snapshot(self) -> dict[str, Any]:
         """JSON-ready dict of the effective config (for the ``/config`` log channel)."""
@@ -259,6 +294,16 @@ class CompanionConfig(_Model):
             "state_directory": str(self.state_directory),
         }
         return data
+
+
+def default_state_directory(env: Mapping[str, str] | None = None) -> Path:
+    """``$STATE_DIRECTORY`` (first entry) under systemd, else ``$XDG_STATE_HOME/companion``
+    (``~/.local/state/companion``)."""
+    env = os.environ if env is None else env
+    if env.get("STATE_DIRECTORY"):
+        return Path(env["STATE_DIRECTORY"].split(":")[0])
+    base = env.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+    return Path(base) / "companion"
 
 
 def default_log_directory(env: dict[str, str] | None = None) -> Path:

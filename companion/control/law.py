@@ -1,7 +1,8 @@
-"""The pure per-sample control law of the daemon: baseline C, xy hold and the DOB.
+"""The per-sample control law: baseline C, xy hold and the DOB.
 
-No I/O and no asyncio: the daemon calls :meth:`ControlLaw.step` once per mocap pose, and the
-faster-than-real-time simulation and the dataset flights call the very same object in-process.
+No I/O, no asyncio and no daemon configuration: :class:`ControlLaw` is configured by a small
+typed :class:`LawConfig` and stepped once per mocap pose by the flight sequencer
+(:mod:`companion.flight.sequencer`), in the daemon and in the in-process flights alike.
 
 Signals per actuation mode (docs/ARCHITECTURE.md, "Signals of the DOB"):
 
@@ -26,27 +27,71 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.control.baseline import AltitudeController, AltitudeGains
+from companion.control.design import G_M_S2, DobDesign, Mode
 from companion.control.dob import DobLimits, DobSample, HybridDOB
+from companion.control.filters import LowPassDerivative
 from companion.control.lti import DiscreteTF
-from companion.daemon.config import CompanionConfig, DobMode
-from companion.daemon.dob_design import G_M_S2, DobDesign
 
-__all__ = ["ControlLaw", "ControlOutput", "DobRecord", "DropWindow", "Setpoint"]
+__all__ = [
+    "ControlLaw",
+    "ControlOutput",
+    "DobMode",
+    "DobRecord",
+    "DropWindow",
+    "LawConfig",
+    "Setpoint",
+    "XyHoldGains",
+]
+
+DobMode = Literal["none", "standard", "hybrid"]
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, kw_only=True)
+class XyHoldGains:
+    """The thrust mode's xy position hold (PX4 MPC_XY_* defaults): P on position (1/s), PID on
+    velocity (1/s², 1/s³ and 1/s), velocity setpoint limit (m/s)."""
+
+    p: float = 0.95
+    vel_p: float = 1.8
+    vel_i: float = 0.4
+    vel_d: float = 0.2
+    vel_max_m_s: float = 1.0
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class LawConfig:
+    """What the control law needs to know besides its DOB design.
+
+    ``mode``: the actuation mode (must be the design's); ``dob_limits``: magnitude and rate
+    limits of d̂ in DOB-channel units (normalised thrust or metres); ``thrust_min`` /
+    ``thrust_max``: the collective thrust command's limits (normalised 0..1);
+    ``max_tilt_deg``: the xy hold's tilt limit; ``default_alt_m``: the altitude reference
+    before one is set (m); ``window_s``: the drop window recorded from the release (s).
+    """
+
+    mode: Mode
+    dob_limits: DobLimits
+    xy: XyHoldGains = XyHoldGains()
+    thrust_min: float = 0.12
+    thrust_max: float = 0.9
+    max_tilt_deg: float = 10.0
+    default_alt_m: float = 1.0
+    window_s: float = 7.7
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class Setpoint:
     """One offboard setpoint. Thrust mode uses ``thrust_norm`` and the angles (degrees, NED
     yaw); position mode uses the NED position (metres). Both carry the xy hold target."""
 
     t_s: float
-    mode: str
+    mode: Mode
     thrust_norm: float
     roll_deg: float
     pitch_deg: float
@@ -75,13 +120,13 @@ class Setpoint:
         }
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, kw_only=True)
 class DobRecord:
     """The DOB internals of one sample (``/dob`` channel), DOB-channel units."""
 
     t_s: float
-    dob: str
-    mode: str
+    dob: DobMode
+    mode: Mode
     z_m: float
     z_ref_m: float
     u_a1: float
@@ -95,7 +140,7 @@ class DobRecord:
         return {f: getattr(self, f) for f in self.__slots__}
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, kw_only=True)
 class ControlOutput:
     setpoint: Setpoint
     dob: DobRecord
@@ -114,37 +159,16 @@ class DropWindow:
     z_ref_m: NDArray[np.float64]
 
 
-class _Filtered:
-    """First-order low-pass differentiator (backward difference, cut-off ``fc_hz``)."""
-
-    def __init__(self, fc_hz: float) -> None:
-        self._tau = 1.0 / (2.0 * math.pi * fc_hz)
-        self._last: float | None = None
-        self.value = 0.0
-
-    def reset(self, x: float | None = None, value: float = 0.0) -> None:
-        self._last, self.value = x, value
-
-    def update(self, x: float, dt_s: float) -> float:
-        if self._last is not None and dt_s > 0.0:
-            raw = (x - self._last) / dt_s
-            alpha = dt_s / (self._tau + dt_s)
-            self.value += alpha * (raw - self.value)
-        self._last = x
-        return self.value
-
-
 class _XyHold:
     """PX4-like xy hold: P on position → velocity setpoint, PID on velocity → acceleration,
     mapped to roll/pitch (NED, FRD body) for the held yaw. Mocap frame in, x fwd / y left."""
 
-    def __init__(self, cfg: CompanionConfig) -> None:
-        c = cfg.control
-        self._p, self._vp, self._vi, self._vd = c.xy_p, c.xy_vel_p, c.xy_vel_i, c.xy_vel_d
-        self._vmax = c.xy_vel_max_m_s
-        self._tilt_max = math.radians(cfg.limits.max_tilt_deg)
-        self._vel = (_Filtered(5.0), _Filtered(5.0))
-        self._acc = (_Filtered(5.0), _Filtered(5.0))
+    def __init__(self, gains: XyHoldGains, max_tilt_deg: float) -> None:
+        self._p, self._vp, self._vi, self._vd = gains.p, gains.vel_p, gains.vel_i, gains.vel_d
+        self._vmax = gains.vel_max_m_s
+        self._tilt_max = math.radians(max_tilt_deg)
+        self._vel = (LowPassDerivative(5.0), LowPassDerivative(5.0))
+        self._acc = (LowPassDerivative(5.0), LowPassDerivative(5.0))
         self._integ = [0.0, 0.0]
 
     def reset(self, xy_ned: tuple[float, float]) -> None:
@@ -187,57 +211,46 @@ def _tf(c: Any, dt_s: float) -> DiscreteTF:
 class ControlLaw:
     """Baseline C + xy hold + standard/hybrid DOB, stepped once per mocap sample.
 
-    ``config``: the daemon config (mode, limits, gains); ``design``: the DOB design of the
-    configured mode; ``hover_thrust``: the autopilot's hover thrust (normalised 0..1, thrust
-    mode only).
+    ``config``: mode, limits and gains; ``design``: the DOB design of that mode (its sample
+    time is the law's); ``hover_thrust``: the autopilot's hover thrust (normalised 0..1,
+    thrust mode only).
     """
 
     def __init__(
-        self, config: CompanionConfig, design: DobDesign, *, hover_thrust: float = 0.5
+        self, config: LawConfig, design: DobDesign, *, hover_thrust: float = 0.5
     ) -> None:
-        if design.mode != config.control.mode:
-            raise ValueError(
-                f"design is for {design.mode!r}, config mode is {config.control.mode!r}"
-            )
+        if design.mode != config.mode:
+            raise ValueError(f"design is for {design.mode!r}, config mode is {config.mode!r}")
         self.config = config
         self.design = design
-        self.mode = config.control.mode
+        self.mode: Mode = config.mode
         self.hover_thrust = float(hover_thrust)
         self.dt_s = design.dt_s
-        lim = config.limits
-        if self.mode == "thrust":
-            dob_limits = DobLimits(
-                max_abs=lim.thrust_dob_max_abs, max_rate_per_s=lim.thrust_dob_max_rate_per_s
-            )
-        else:
-            dob_limits = DobLimits(
-                max_abs=lim.position_dob_max_abs_m, max_rate_per_s=lim.position_dob_max_rate_m_s
-            )
         self._dob = HybridDOB(
-            m=_tf(design.m, self.dt_s), q=_tf(design.q, self.dt_s), limits=dob_limits
+            m=_tf(design.m, self.dt_s), q=_tf(design.q, self.dt_s), limits=config.dob_limits
         )
         self._baseline = AltitudeController(
             AltitudeGains(
                 MPC_THR_HOVER=self.hover_thrust,
-                MPC_THR_MIN=lim.thrust_min,
-                MPC_THR_MAX=lim.thrust_max,
+                MPC_THR_MIN=config.thrust_min,
+                MPC_THR_MAX=config.thrust_max,
             ),
             dt_s=self.dt_s,
         )
-        self._xy = _XyHold(config)
+        self._xy = _XyHold(config.xy, config.max_tilt_deg)
         self.dob_mode: DobMode = "none"
         self._z_op = 0.0
         self._u_op = 0.0
         self._last_u_a1 = 0.0
         self._last_z: float | None = None
         self._last_t: float | None = None
-        self.z_ref_m = config.hover.default_alt_m
+        self.z_ref_m = config.default_alt_m
         self._target_ned = (0.0, 0.0)
         self.yaw_deg = 0.0
         self._drop_t0: float | None = None
         self._window: list[tuple[float, float, float]] = []
         self._last_sample: tuple[float, float, float] | None = None
-        self._window_n = round(config.payload.window_s / self.dt_s)
+        self._window_n = round(config.window_s / self.dt_s)
         self._last_seq: int | None = None
         self._max_gap_samples = max(2, round(1.0 / self.dt_s))
         #: Mocap frames that never reached :meth:`step` (gaps in ``seq``), counted.
@@ -384,37 +397,47 @@ class ControlLaw:
             if tilt_limited:
                 limits.append("tilt")
             raw = (self.hover_thrust + u_a2) / max(0.5, math.cos(roll) * math.cos(pitch))
-            lo, hi = self.config.limits.thrust_min, self.config.limits.thrust_max
+            lo, hi = self.config.thrust_min, self.config.thrust_max
             thrust = min(hi, max(lo, raw))
             if thrust != raw or thrust >= hi or thrust <= lo:  # clamped here or in C
                 limits.append("thrust")
             sp = Setpoint(
-                t_s,
-                "thrust",
-                thrust,
-                math.degrees(roll),
-                math.degrees(pitch),
-                self.yaw_deg,
-                self._target_ned[0],
-                self._target_ned[1],
-                -self.z_ref_m,
+                t_s=t_s,
+                mode="thrust",
+                thrust_norm=thrust,
+                roll_deg=math.degrees(roll),
+                pitch_deg=math.degrees(pitch),
+                yaw_deg=self.yaw_deg,
+                x_ned_m=self._target_ned[0],
+                y_ned_m=self._target_ned[1],
+                z_ned_m=-self.z_ref_m,
             )
         else:
             sp = Setpoint(
-                t_s,
-                "position",
-                math.nan,
-                0.0,
-                0.0,
-                self.yaw_deg,
-                self._target_ned[0],
-                self._target_ned[1],
-                -u_a2,
+                t_s=t_s,
+                mode="position",
+                thrust_norm=math.nan,
+                roll_deg=0.0,
+                pitch_deg=0.0,
+                yaw_deg=self.yaw_deg,
+                x_ned_m=self._target_ned[0],
+                y_ned_m=self._target_ned[1],
+                z_ned_m=-u_a2,
             )
         rec = DobRecord(
-            t_s, self.dob_mode, self.mode, z_m, self.z_ref_m, u_a1, d_o, d_l, d_a, u_a2, dob_limited
+            t_s=t_s,
+            dob=self.dob_mode,
+            mode=self.mode,
+            z_m=z_m,
+            z_ref_m=self.z_ref_m,
+            u_a1=u_a1,
+            d_hat_o=d_o,
+            d_hat_l=d_l,
+            d_hat_a=d_a,
+            u_a2=u_a2,
+            limited=dob_limited,
         )
         self._last_sample = (t_s, z_m, self.z_ref_m)
         if self._drop_t0 is not None and not self.drop_window_done:
             self._window.append(self._last_sample)
-        return ControlOutput(sp, rec, tuple(limits))
+        return ControlOutput(setpoint=sp, dob=rec, limits=tuple(limits))
