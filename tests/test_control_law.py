@@ -220,62 +220,15 @@ def test_control_law_design_file_roundtrip(tmp_path) -> None:  # type: ignore[no
     assert loaded.source.startswith("file:")
 
 
-def _q_from_euler_deg(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    r, p, y = (np.radians(a) / 2.0 for a in (roll, pitch, yaw))
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return (
-        float(cr * cp * cy + sr * sp * sy),
-        float(sr * cp * cy - cr * sp * sy),
-        float(cr * sp * cy + sr * cp * sy),
-        float(cr * cp * sy - sr * sp * cy),
-    )
-
-
 def _sim_drop(dob: str, mode: str = "thrust") -> float:
     """Take off with the emulated PX4, engage offboard under the ControlLaw, drop, → L2 (m)."""
-    from sitl.config import PlantConfig
-    from sitl.vehicle import SimVehicle
+    from companion.flight.sim_drop import DropFlightConfig, fly_drop
 
-    v = SimVehicle(PlantConfig(payload_mass_kg=0.095), autopilot="px4")
-    v.handle_command_long(400, [1, 0, 0, 0, 0, 0, 0])
-    v.handle_command_long(22, [0, 0, 0, 0, 0, 0, 1.0])
-    v.step(10.0)
-    hover = float(v.params.get("MPC_THR_HOVER"))
-    cfg = CompanionConfig(control=ControlConfig(mode=mode))  # type: ignore[arg-type]
-    law = ControlLaw(
-        cfg.law_config(), design_for_mode(mode, hover_thrust=hover), hover_thrust=hover
-    )  # type: ignore[arg-type]
-    v.mocap_poses()
-    poses = []
-    while not poses:
-        v.step(DT)
-        poses = v.mocap_poses()
-    p = poses[-1]
-    law.set_reference(z_ref_m=1.0, x_m=p.x_m, y_m=p.y_m, yaw_deg=0.0)
-    law.engage(z_m=p.z_m, xy_m=(p.x_m, p.y_m), thrust_norm=hover)
-    k = 0
-    while not law.drop_window_done and k < 3000:
-        for p in v.mocap_poses():
-            out = law.step(p.z_m, (p.x_m, p.y_m), v.time_s)
-            sp = out.setpoint
-            if mode == "thrust":
-                q = _q_from_euler_deg(sp.roll_deg, sp.pitch_deg, sp.yaw_deg)
-                v.set_attitude_target(q_wxyz=q, thrust_norm=sp.thrust_norm)
-            else:
-                v.set_position_target_local_ned(
-                    x_m=sp.x_ned_m, y_m=sp.y_ned_m, z_m=sp.z_ned_m, yaw_rad=0.0, type_mask=0
-                )
-            if k == 20:
-                v.handle_command_long(176, [129, 6, 0, 0, 0, 0, 0])  # offboard
-            if k == 500:
-                law.begin_drop(None, dob, v.time_s)  # type: ignore[arg-type]
-                v.handle_command_long(211, [1, 0, 0, 0, 0, 0, 0])  # release
-            k += 1
-        v.step(DT)
-    assert v.state().flight_mode == "offboard"
-    w = law.drop_window()
-    assert law.drop_t0_s is not None
-    return compute_drop_metrics(w.t_s, w.z_m, w.z_ref_m, law.drop_t0_s).l2_m
+    f = fly_drop(
+        DropFlightConfig(mass_kg=0.095, mode=mode, dob=dob, settle_s=5.0, record_s=7.8)  # type: ignore[arg-type]
+    )
+    assert f.messages["/telemetry"][-1]["flight_mode"] == "OFFBOARD"
+    return float(f.report["l2_m"])
 
 
 @pytest.mark.parametrize("mode", ["thrust", "position"])

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.predictor.labels import DropTrace, LabelConfig, compute_label, lifted_model
+from companion.flightlog.trace import DropTrace
+from companion.predictor.labels import LabelConfig, compute_label, lifted_model
 
 # Thrust-mode P̂ as the daemon builds it (companion.control.design.builtin_thrust_design,
 # hover thrust 0.5, motor lag 30 ms, ZOH at 10 ms), copied so this test has no dependency.
@@ -99,8 +100,8 @@ def test_labels_short_log_rejected() -> None:
 
 def test_labels_from_log_equal_labels_in_memory(tmp_path: Path) -> None:
     """A simulated drop's label from its MCAP file equals the one from the in-memory flight."""
-    from companion.predictor.labels import trace_from_log
-    from companion.simflight import DropFlightConfig, fly_drop
+    from companion.flight.sim_drop import DropFlightConfig, fly_drop
+    from companion.flightlog.trace import trace_from_log
 
     path = tmp_path / "drop.mcap"
     flight = fly_drop(DropFlightConfig(mass_kg=0.095, seed=2), log_path=path)
@@ -115,7 +116,7 @@ def test_labels_from_log_equal_labels_in_memory(tmp_path: Path) -> None:
 
 def test_labels_independent_of_dob_setting() -> None:
     """The same drop flown without DOB and with the standard DOB gives labels within 5 %."""
-    from companion.simflight import DropFlightConfig, fly_drop
+    from companion.flight.sim_drop import DropFlightConfig, fly_drop
 
     labs = []
     for dob in ("none", "standard"):

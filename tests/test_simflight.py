@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.flight.sim_drop import DropFlightConfig, fly_drop
 from companion.flightlog import read_flight_log
-from companion.simflight import DropFlightConfig, fly_drop
 
 
 def test_simflight_writes_daemon_topics(tmp_path: Path) -> None:

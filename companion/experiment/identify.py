@@ -34,7 +34,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
@@ -47,8 +47,9 @@ from companion.control.design import TfCoeffs, design_for_mode
 from companion.control.law import ControlLaw
 from companion.control.lti import DiscreteTF
 from companion.control.rls import ArxModel, fit_arx, vaf
-from companion.simflight import send_setpoint
-from sitl import mav
+from companion.flight.sequencer import Phase
+from companion.flight.sim import SimFlight
+from companion.flight.vehicle import Frame
 from sitl.config import PlantConfig
 from sitl.vehicle import SimVehicle
 
@@ -67,7 +68,6 @@ __all__ = [
 _LOG = logging.getLogger(__name__)
 FloatArray = npt.NDArray[np.float64]
 Mode = Literal["thrust", "position"]
-_PX4_OFFBOARD = 6
 
 #: Candidate ARX orders (na, nb, nk).
 DEFAULT_ORDERS: tuple[tuple[int, int, int], ...] = (
@@ -198,7 +198,7 @@ def fly_excitation(
     config: ExcitationConfig | None = None,
 ) -> ExcitationRecord:
     """Fly the excitation (module docstring) in-process, faster than real time, on the PX4
-    flavour of the SITL (as :func:`companion.simflight.fly_drop`)."""
+    flavour of the SITL, through the flight sequencer (as the drop flights)."""
     cfg = config or ExcitationConfig()
     wall0 = time.monotonic()
     comp = companion or CompanionConfig()
@@ -212,52 +212,38 @@ def fly_excitation(
         comp.law_config(), design_for_mode(mode, hover_thrust=hover, dt_s=dt), hover_thrust=hover
     )
     r = excitation_signal(cfg, mode, dt)
-    if v.handle_command_long(mav.MAV_CMD_COMPONENT_ARM_DISARM, [1, 0, 0, 0, 0, 0, 0]) != 0:
-        raise RuntimeError("SITL refused to arm")
-    nan = math.nan
-    if (
-        v.handle_command_long(mav.MAV_CMD_NAV_TAKEOFF, [nan, 0, 0, nan, nan, nan, cfg.hover_alt_m])
-        != 0
-    ):
-        raise RuntimeError("SITL refused the take-off")
-    rows: list[tuple[float, float, float, float]] = []
-    controlling, offboard_at, excite_at = False, math.inf, math.inf
-    k = 0
-    while k < r.size:
-        v.step(dt)
-        t = v.time_s
-        if t > cfg.takeoff_s + cfg.lead_s + cfg.duration_s + 30.0:
-            raise RuntimeError("excitation flight did not complete")
-        poses = v.mocap_poses()
-        if not controlling and t >= cfg.takeoff_s and poses:
-            p = poses[-1]
-            law.set_dob("none")
-            law.set_reference(z_ref_m=cfg.hover_alt_m, x_m=p.x_m, y_m=p.y_m, yaw_deg=0.0)
-            law.engage(z_m=p.z_m, xy_m=(p.x_m, p.y_m), thrust_norm=hover)
-            controlling, offboard_at = True, t + 0.3
-        for p in poses:
-            if controlling:
-                out = law.step(p.z_m, (p.x_m, p.y_m), t)
-                sp = out.setpoint
-                ex = float(r[k]) if t >= excite_at and k < r.size else 0.0
-                if mode == "thrust":
-                    sp = replace(sp, thrust_norm=sp.thrust_norm + ex)
-                else:
-                    sp = replace(sp, z_ned_m=sp.z_ned_m - ex)
-                send_setpoint(v, sp)
-                if t >= excite_at and k < r.size:
-                    rows.append((out.dob.u_a2 + ex, p.z_m, ex, out.dob.u_a1))
-                    k += 1
-            v.receive_vision_pose(x_ned_m=p.x_m, y_ned_m=-p.y_m, z_ned_m=-p.z_m)
-        if t >= offboard_at:
-            offboard_at = math.inf
-            if (
-                v.handle_command_long(mav.MAV_CMD_DO_SET_MODE, [1, _PX4_OFFBOARD, 0, 0, 0, 0, 0])
-                != 0
-            ):
-                raise RuntimeError("SITL refused offboard")
-            excite_at = t + cfg.lead_s
-    a = np.asarray(rows, dtype=float)
+
+    def engage(t_s: float, frames: list[Frame]) -> bool:
+        if not frames:
+            return False
+        seq.engage(
+            z_ref_m=cfg.hover_alt_m,
+            pose=frames[-1].pose,
+            t_s=t_s,
+            dob="none",
+            yaw_deg=0.0,
+            thrust_norm=hover,
+        )
+        return True
+
+    def excite(t_s: float, frames: list[Frame]) -> bool:
+        seq.inject(r)
+        return True
+
+    def on_phase(phase: Phase, t_s: float) -> None:
+        if phase is Phase.SWITCHING:
+            sim.at(t_s + cfg.lead_s, excite)
+
+    sim = SimFlight(vehicle=v, law=law, on_phase=on_phase)
+    seq = sim.sequencer
+    sim.take_off(cfg.hover_alt_m)
+    sim.at(cfg.takeoff_s, engage)
+    sim.run(
+        lambda t: seq.injection_done,
+        max_t_s=cfg.takeoff_s + cfg.lead_s + cfg.duration_s + 30.0,
+        what="excitation flight",
+    )
+    a = np.asarray(seq.injected, dtype=float)
     rec = ExcitationRecord(
         mode=mode,
         dt_s=dt,

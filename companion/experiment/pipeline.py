@@ -387,7 +387,8 @@ def _heldout_error(
 ) -> dict[str, float]:
     """‖d_p − label‖₂/‖label‖₂ with the label computed from each standard-DOB flight of
     step 6 (masses never flown in the dataset, other seeds): the predictor's held-out error."""
-    from companion.predictor.labels import DropTrace, LabelConfig, compute_label
+    from companion.flightlog.trace import DropTrace
+    from companion.predictor.labels import LabelConfig, compute_label
 
     out: dict[str, float] = {}
     for r in results:

@@ -1,4 +1,5 @@
-"""Step 6 in-process (``--stack sim``): the drops flown by :func:`companion.simflight.fly_drop`.
+"""Step 6 in-process (``--stack sim``): the drops flown by
+:func:`~companion.flight.sim_drop.fly_drop`.
 
 The same :class:`~companion.control.law.ControlLaw`, design and learning signals as the
 daemon, the SITL vehicle stepped in the same process, faster than real time; metrics by
@@ -108,7 +109,7 @@ def fly_cases_sim(
     progress: bool = True,
 ) -> list[CaseResult]:
     """Fly every case; ``signals[f"{method}_{mass:.4f}_d_l"]`` is the hybrid learning signal."""
-    from companion.simflight import DropFlightConfig, fly_drop
+    from companion.flight.sim_drop import DropFlightConfig, fly_drop
 
     results: list[CaseResult] = []
     if log_dir is not None:

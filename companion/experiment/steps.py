@@ -209,9 +209,9 @@ def signal_design(
 def _fly_dataset_drop(
     job: tuple[int, float, int, str, DobDesign, PlantConfig, str],
 ) -> dict[str, Any]:
+    from companion.flight.sim_drop import DropFlightConfig, fly_drop
     from companion.predictor.dataset import label_log
     from companion.predictor.labels import LabelConfig
-    from companion.simflight import DropFlightConfig, fly_drop
 
     i, mass, seed, mode, design, plant, path = job
     cfg = DropFlightConfig(
@@ -305,7 +305,7 @@ def dataset_step(
     )
     manifest = {
         "format": 1,
-        "source": "companion experiment (companion.simflight, identified design)",
+        "source": "companion experiment (companion.flight.sim_drop, identified design)",
         "n": len(rows),
         "mode": design.mode,
         "dob": "standard",

@@ -6,7 +6,7 @@ Layout of a dataset directory::
     labels.npz                         masses_kg (N,), labels (N, 770), offsets, fit_rms_m, dt_s
     manifest.json                      masses, seeds, plant, design (P̂), label config, hashes
 
-Simulated flights (:func:`build_dataset`) use :func:`companion.simflight.fly_drop`: take off,
+Simulated flights (:func:`build_dataset`) use :func:`companion.flight.sim_drop.fly_drop`: take off,
 hover at 1 m, settle, release, record 7.7 s + margin, at 100 Hz faster than real time; flight i
 uses plant seed ``seed·1000 + i`` (mocap noise and release jitter differ per flight). The DOB
 during dataset flights is the **standard DOB** by default (the daemon's default setting: the
@@ -35,7 +35,8 @@ import numpy as np
 import numpy.typing as npt
 from tqdm import tqdm
 
-from companion.predictor.labels import LabelConfig, compute_label, trace_from_log
+from companion.flightlog.trace import trace_from_log
+from companion.predictor.labels import LabelConfig, compute_label
 
 __all__ = [
     "Dataset",
@@ -132,7 +133,7 @@ def label_log(
 
 
 def _fly_one(job: tuple[int, float, int, DatasetConfig, str]) -> dict[str, Any]:
-    from companion.simflight import DropFlightConfig, fly_drop
+    from companion.flight.sim_drop import DropFlightConfig, fly_drop
     from sitl.config import load_plant_config
 
     index, mass, seed, cfg, path_s = job
@@ -219,7 +220,7 @@ def build_dataset(cfg: DatasetConfig, out_dir: Path, *, progress: bool = True) -
     plant_json = json.dumps(plant.model_dump(mode="json"), sort_keys=True)
     manifest: dict[str, Any] = {
         "format": 1,
-        "source": "simulation (companion.simflight, sitl.vehicle.SimVehicle px4)",
+        "source": "simulation (companion.flight.sim_drop, sitl.vehicle.SimVehicle px4)",
         "n": len(jobs),
         "mode": cfg.mode,
         "dob": cfg.dob,
