@@ -12,9 +12,10 @@ True
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Callable
 from typing import Any
 
-__all__ = ["cancel_and_wait"]
+__all__ = ["cancel_and_wait", "wait_until"]
 
 
 async def cancel_and_wait(task: asyncio.Task[Any] | None) -> None:
@@ -33,3 +34,11 @@ async def cancel_and_wait(task: asyncio.Task[Any] | None) -> None:
         current = asyncio.current_task()
         if current is not None and current.cancelling():
             raise
+
+
+async def wait_until(predicate: Callable[[], bool], poll_s: float = 0.02) -> None:
+    """Return once ``predicate()`` holds, polling every ``poll_s`` seconds: for state that
+    other loops update with no event to wait on (telemetry snapshots). The caller bounds the
+    wait with ``asyncio.timeout``."""
+    while not predicate():  # noqa: ASYNC110 -- polled snapshot, no event to wait on
+        await asyncio.sleep(poll_s)

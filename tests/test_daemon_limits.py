@@ -63,19 +63,18 @@ class _FakeLog:
 
 
 def test_limits_logged_as_events() -> None:
-    """CompanionService._log_limits writes /event kind=limit state=on when a limit starts
-    firing and state=off when it stops."""
-    from companion.daemon.service import CompanionService
+    """The daemon's recorder writes /event kind=limit state=on when a limit starts firing and
+    state=off when it stops."""
+    from companion.daemon.recording import DaemonRecorder
 
-    svc = CompanionService(load_config(None))
     fake = _FakeLog()
-    svc.flightlog = fake  # type: ignore[assignment]
+    rec = DaemonRecorder(fake)
     law = _law()
     for k in range(50):
-        svc._log_limits(k * 0.01, law.step(-2.0, (0.0, 0.0), k * 0.01))
+        rec.log_limits(k * 0.01, law.step(-2.0, (0.0, 0.0), k * 0.01))
     law.engage(z_m=1.0, xy_m=(0.0, 0.0))
     for k in range(50, 60):
-        svc._log_limits(k * 0.01, law.step(1.0, (0.0, 0.0), k * 0.01))
+        rec.log_limits(k * 0.01, law.step(1.0, (0.0, 0.0), k * 0.01))
     events = [m for topic, _, m in fake.records if topic == "/event" and m["kind"] == "limit"]
     on = {e["limit"] for e in events if e["state"] == "on"}
     off = {e["limit"] for e in events if e["state"] == "off"}

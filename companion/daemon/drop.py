@@ -16,8 +16,9 @@ Order of the checks (the first failing one is the refusal code, nothing moves):
 
 On acceptance (Algorithm 1): the learning signal is obtained first; ``release_pending`` is
 persisted (if that write fails the drop is refused ``internal`` and nothing is sent, so a
-restart can never release twice); at the next mocap sample, before its control step, the
-control loop hands the release COMMAND_LONG to MAVSDK and calls :meth:`ControlLaw.begin_drop`,
+restart can never release twice); the flight sequencer arms the release: at the next mocap
+sample, before its control step, it hands the release COMMAND_LONG to MAVSDK and calls
+:meth:`ControlLaw.begin_drop`,
 so d̂_l plays from that very sample and the ``drop_command`` event carries that sample's time
 (the labels' k = 0 is the first DOB sample at or after it: deterministic, as in the in-process
 flights; a pose received just before the command but processed after it can no longer shift
@@ -36,23 +37,41 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, Protocol
+from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.config import CompanionConfig
+from companion.control.law import ControlLaw, DobMode
+from companion.daemon.busy import CommandSlot
+from companion.daemon.control_loop import ControlLoop
+from companion.daemon.failsafe import Failsafe
+from companion.daemon.flight_vehicle import MavsdkFlightVehicle
+from companion.daemon.hover import HoverDetector
+from companion.daemon.payload import PayloadTracker
+from companion.daemon.recording import DaemonRecorder
 from companion.daemon.state_store import PayloadState, StateStoreError
+from companion.daemon.vehicle_link import VehicleLink
 from companion.errors import OutOfRangeError
+from companion.flight.sequencer import FlightSequencer
 from companion.metrics import compute_drop_metrics
 
-if TYPE_CHECKING:
-    from companion.daemon.service import CompanionService
-
-__all__ = ["METHODS", "LearningSignalSource", "run_drop", "validate_drop"]
+__all__ = ["METHODS", "DropSequence", "LearningSignalSource"]
 
 log = logging.getLogger(__name__)
 
 METHODS = ("paper", "weighted", "lifted")
+_DOB_SETTINGS = ("none", "standard", "hybrid")
+
+
+def refuse(code: str, error: str) -> dict[str, Any]:
+    """A refusal reply of a command handler (the mission API adds version, command and id)."""
+    return {"accepted": False, "completed": False, "code": code, "error": error}
+
+
+_refuse = refuse
 
 
 class LearningSignalSource(Protocol):
@@ -62,221 +81,250 @@ class LearningSignalSource(Protocol):
     def get(self, mass_kg: float, method: str) -> NDArray[np.float64]: ...
 
 
-def _refuse(code: str, error: str) -> dict[str, Any]:
-    return {"accepted": False, "completed": False, "code": code, "error": error}
+class DropSequence:
+    """``drop(mass)`` of the mission API, given the daemon's parts."""
 
+    def __init__(
+        self,
+        *,
+        config: CompanionConfig,
+        link: VehicleLink,
+        vehicle: MavsdkFlightVehicle,
+        sequencer: FlightSequencer,
+        control: ControlLoop,
+        failsafe: Failsafe,
+        hover: HoverDetector,
+        payload: PayloadTracker,
+        slot: CommandSlot,
+        recorder: DaemonRecorder,
+        learning: LearningSignalSource | None,
+        log_path: Path | None,
+    ) -> None:
+        self.config = config
+        self.link = link
+        self.vehicle = vehicle
+        self.sequencer = sequencer
+        self.law: ControlLaw = sequencer.law
+        self.control = control
+        self.failsafe = failsafe
+        self.hover = hover
+        self.payload = payload
+        self.slot = slot
+        self.recorder = recorder
+        self.learning = learning
+        self.log_path = log_path
 
-def validate_drop(
-    svc: CompanionService, mass_kg: Any, dob: str, method: str
-) -> dict[str, Any] | None:
-    """The refusal for this request, or ``None`` if the drop may go ahead."""
-    cfg = svc.config
-    if svc.busy:
-        return _refuse("busy", f"{svc.busy} in progress")
-    if isinstance(mass_kg, bool) or not isinstance(mass_kg, int | float):
-        return _refuse("invalid_mass", f"mass_kg must be a number, got {type(mass_kg).__name__}")
-    m = float(mass_kg)
-    if not math.isfinite(m) or m <= 0.0:
-        return _refuse("invalid_mass", f"mass_kg must be finite and > 0, got {mass_kg!r}")
-    if m > cfg.payload.capacity_kg:
-        return _refuse(
-            "mass_over_capacity", f"{m:g} kg exceeds the capacity {cfg.payload.capacity_kg:g} kg"
-        )
-    payload = svc.payload_state.payload
-    if svc.payload_released or payload in (PayloadState.RELEASED, PayloadState.RELEASE_PENDING):
-        return _refuse("already_released", "the payload has already been released")
-    if not svc.payload_state.drop_allowed:
-        return _refuse(
-            "payload_unknown",
-            f"no payload is confirmed attached ({svc.payload_state.reason or payload.value})",
-        )
-    if svc.failsafe is not None:
-        return _refuse("failsafe", f"failsafe active: {svc.failsafe}")
-    st = svc.vehicle.state
-    if not st.armed:
-        return _refuse("not_armed", "the vehicle is not armed")
-    if not svc.controlling or st.flight_mode != "OFFBOARD":
-        return _refuse("not_offboard", f"not in offboard control (mode {st.flight_mode})")
-    if not svc.hovering:
-        return _refuse("not_hovering", "the vehicle is not hovering steadily within tolerance")
-    if dob not in ("none", "standard", "hybrid"):
-        return _refuse("invalid_argument", f"unknown dob {dob!r}")
-    if method not in METHODS:
-        return _refuse("invalid_argument", f"unknown learning-filter method {method!r}")
-    if dob == "hybrid" and svc.learning is None:
-        return _refuse(
-            "unsupported", "hybrid DOB needs the learning-signal provider, which is unavailable"
-        )
-    return None
+    def validate(self, mass_kg: Any, dob: str, method: str) -> dict[str, Any] | None:
+        """The refusal for this request, or ``None`` if the drop may go ahead."""
+        cfg = self.config
+        if self.slot.busy:
+            return _refuse("busy", f"{self.slot.busy} in progress")
+        if isinstance(mass_kg, bool) or not isinstance(mass_kg, int | float):
+            return _refuse(
+                "invalid_mass", f"mass_kg must be a number, got {type(mass_kg).__name__}"
+            )
+        m = float(mass_kg)
+        if not math.isfinite(m) or m <= 0.0:
+            return _refuse("invalid_mass", f"mass_kg must be finite and > 0, got {mass_kg!r}")
+        if m > cfg.payload.capacity_kg:
+            return _refuse(
+                "mass_over_capacity",
+                f"{m:g} kg exceeds the capacity {cfg.payload.capacity_kg:g} kg",
+            )
+        record = self.payload.record
+        if self.payload.released or record.payload in (
+            PayloadState.RELEASED,
+            PayloadState.RELEASE_PENDING,
+        ):
+            return _refuse("already_released", "the payload has already been released")
+        if not record.drop_allowed:
+            return _refuse(
+                "payload_unknown",
+                f"no payload is confirmed attached ({record.reason or record.payload.value})",
+            )
+        if self.failsafe.reason is not None:
+            return _refuse("failsafe", f"failsafe active: {self.failsafe.reason}")
+        st = self.link.state
+        if not st.armed:
+            return _refuse("not_armed", "the vehicle is not armed")
+        if not self.sequencer.controlling or st.flight_mode != "OFFBOARD":
+            return _refuse("not_offboard", f"not in offboard control (mode {st.flight_mode})")
+        if not self.hover.hovering:
+            return _refuse("not_hovering", "the vehicle is not hovering steadily within tolerance")
+        if dob not in _DOB_SETTINGS:
+            return _refuse("invalid_argument", f"unknown dob {dob!r}")
+        if method not in METHODS:
+            return _refuse("invalid_argument", f"unknown learning-filter method {method!r}")
+        if dob == "hybrid" and self.learning is None:
+            return _refuse(
+                "unsupported", "hybrid DOB needs the learning-signal provider, which is unavailable"
+            )
+        return None
 
+    def validate_again(self) -> dict[str, Any] | None:
+        """State checks repeated after the (possibly slow) learning-signal computation."""
+        if self.failsafe.reason is not None:
+            return _refuse("failsafe", f"failsafe active: {self.failsafe.reason}")
+        if not self.sequencer.controlling or self.link.state.flight_mode != "OFFBOARD":
+            return _refuse("not_offboard", "offboard control lost while preparing the drop")
+        if not self.hover.hovering:
+            return _refuse("not_hovering", "the vehicle stopped hovering while preparing the drop")
+        return None
 
-async def _learning_signal(
-    svc: CompanionService, mass_kg: float, method: str
-) -> tuple[NDArray[np.float64] | None, dict[str, Any] | None]:
-    source = svc.learning
-    assert source is not None
-    get: Callable[[float, str], NDArray[np.float64]] = source.get
-    try:
-        d_l = await asyncio.get_running_loop().run_in_executor(None, get, mass_kg, method)
-    except OutOfRangeError as exc:
-        return None, _refuse("invalid_mass", f"no learning signal for {mass_kg:g} kg: {exc}")
-    except Exception as exc:
-        log.exception("learning signal for %g kg (%s) failed", mass_kg, method)
-        return None, _refuse("unsupported", f"learning signal unavailable: {exc}")
-    arr = np.asarray(d_l, dtype=float).ravel()
-    if arr.size == 0 or not np.all(np.isfinite(arr)):
-        return None, _refuse("unsupported", "learning signal is empty or not finite")
-    return arr, None
+    async def _learning_signal(
+        self, mass_kg: float, method: str
+    ) -> tuple[NDArray[np.float64] | None, dict[str, Any] | None]:
+        source = self.learning
+        assert source is not None
+        get: Callable[[float, str], NDArray[np.float64]] = source.get
+        try:
+            d_l = await asyncio.get_running_loop().run_in_executor(None, get, mass_kg, method)
+        except OutOfRangeError as exc:
+            return None, _refuse("invalid_mass", f"no learning signal for {mass_kg:g} kg: {exc}")
+        except Exception as exc:
+            log.exception("learning signal for %g kg (%s) failed", mass_kg, method)
+            return None, _refuse("unsupported", f"learning signal unavailable: {exc}")
+        arr = np.asarray(d_l, dtype=float).ravel()
+        if arr.size == 0 or not np.all(np.isfinite(arr)):
+            return None, _refuse("unsupported", "learning signal is empty or not finite")
+        return arr, None
 
+    async def run(self, mass_kg: Any, dob: str | None, method: str | None) -> dict[str, Any]:
+        """Validate and, if accepted, execute one drop; returns the reply dict. ``dob`` /
+        ``method`` ``None``: the config's ``control.dob`` / ``control.method``."""
+        meth = method or self.config.control.method
+        dob = dob or self.config.control.dob
+        refusal = self.validate(mass_kg, dob, meth)
+        if refusal is not None:
+            return refusal
+        m = float(mass_kg)
+        with self.slot.hold("drop"):
+            d_l: NDArray[np.float64] | None = None
+            if dob == "hybrid":
+                d_l, refusal = await self._learning_signal(m, meth)
+                if refusal is not None:
+                    return refusal
+                refusal = self.validate_again()
+                if refusal is not None:
+                    return refusal
+            return await self._release_and_record(m, dob, meth, d_l)  # type: ignore[arg-type]
 
-async def run_drop(
-    svc: CompanionService, mass_kg: Any, dob: str | None, method: str | None
-) -> dict[str, Any]:
-    """Validate and, if accepted, execute one drop; returns the reply dict. ``dob`` /
-    ``method`` ``None``: the config's ``control.dob`` / ``control.method``."""
-    meth = method or svc.config.control.method
-    dob = dob or svc.config.control.dob
-    refusal = validate_drop(svc, mass_kg, dob, meth)
-    if refusal is not None:
-        return refusal
-    m = float(mass_kg)
-    svc.busy = "drop"
-    try:
-        d_l: NDArray[np.float64] | None = None
-        if dob == "hybrid":
-            d_l, refusal = await _learning_signal(svc, m, meth)
-            if refusal is not None:
-                return refusal
-            refusal = validate_drop_again(svc)
-            if refusal is not None:
-                return refusal
-        return await _release_and_record(svc, m, dob, meth, d_l)
-    finally:
-        svc.busy = None
+    async def _release_and_record(
+        self, mass_kg: float, dob: DobMode, method: str, d_l: NDArray[np.float64] | None
+    ) -> dict[str, Any]:
+        cfg = self.config
+        law = self.law
+        payload = self.payload
+        previous = payload.record
+        # The state file's writes fsync twice (file, directory): 90-130 ms were measured on the
+        # event loop with two daemons writing at once, so they run in a worker thread while the
+        # control loop keeps flying.
+        try:  # persisted *before* the command: a crash from here on reads back as pending
+            payload.record = await asyncio.to_thread(
+                payload.store.record_release_pending, mass_kg=mass_kg
+            )
+        except (StateStoreError, ValueError) as exc:
+            log.error("cannot persist release_pending (%s): release not sent", exc)
+            return _refuse("internal", f"payload state could not be persisted: {exc}")
+        self.control.window_done.clear()
+        loop = asyncio.get_running_loop()
+        fired: asyncio.Future[tuple[asyncio.Task[dict[str, Any]], float]] = loop.create_future()
 
+        def released(t_s: float) -> None:
+            # In the control loop at the pose of time t_s, right after the command was handed to
+            # MAVSDK and the law's drop began, before that pose's control step.
+            task = self.vehicle.release_ack
+            assert task is not None
+            payload.released = True
+            self.recorder.event(
+                t_s,
+                "drop_command",
+                mass_kg=mass_kg,
+                dob=dob,
+                method=method,
+                release=cfg.payload.release.method,
+                d_l_samples=0 if d_l is None else int(d_l.size),
+                sent_t_s=time.monotonic(),
+            )
+            fired.set_result((task, t_s))
 
-def validate_drop_again(svc: CompanionService) -> dict[str, Any] | None:
-    """State checks repeated after the (possibly slow) learning-signal computation."""
-    if svc.failsafe is not None:
-        return _refuse("failsafe", f"failsafe active: {svc.failsafe}")
-    if not svc.controlling or svc.vehicle.state.flight_mode != "OFFBOARD":
-        return _refuse("not_offboard", "offboard control lost while preparing the drop")
-    if not svc.hovering:
-        return _refuse("not_hovering", "the vehicle stopped hovering while preparing the drop")
-    return None
-
-
-async def _release_and_record(
-    svc: CompanionService, mass_kg: float, dob: str, method: str, d_l: NDArray[np.float64] | None
-) -> dict[str, Any]:
-    cfg = svc.config
-    law = svc.law
-    command = svc.vehicle.release_command()
-    previous = svc.payload_state
-    # The state file's writes fsync twice (file, directory): 90-130 ms were measured on the
-    # event loop with two daemons writing at once, so they run in a worker thread while the
-    # control loop keeps flying.
-    try:  # persisted *before* the command: a crash from here on reads back as pending
-        svc.payload_state = await asyncio.to_thread(
-            svc.store.record_release_pending, mass_kg=mass_kg
-        )
-    except (StateStoreError, ValueError) as exc:
-        log.error("cannot persist release_pending (%s): release not sent", exc)
-        return _refuse("internal", f"payload state could not be persisted: {exc}")
-    svc.window_done.clear()
-    loop = asyncio.get_running_loop()
-    fired: asyncio.Future[tuple[asyncio.Task[dict[str, Any]], float]] = loop.create_future()
-
-    def release_at_sample(t_s: float) -> None:
-        # In the control loop at the pose of time t_s, before its control step.
-        task = asyncio.create_task(svc.vehicle.send_release(command), name="release_ack")
-        law.begin_drop(d_l, dob, t_s)  # type: ignore[arg-type]
-        svc.payload_released = True
-        svc.log_event(
-            t_s,
-            "drop_command",
-            mass_kg=mass_kg,
-            dob=dob,
-            method=method,
-            release=cfg.payload.release.method,
-            d_l_samples=0 if d_l is None else int(d_l.size),
-            sent_t_s=time.monotonic(),
-        )
-        fired.set_result((task, t_s))
-
-    svc.release_hook = release_at_sample
-    try:
-        await asyncio.wait({fired}, timeout=cfg.failsafe.stale_mocap_timeout_s + 0.5)
-    finally:
-        if not fired.done():  # not taken by the control loop: never send it later
-            svc.release_hook = None
-    if not fired.done():  # no control sample: nothing was sent
-        fired.cancel()
-        with contextlib.suppress(StateStoreError, ValueError):
-            svc.payload_state = await asyncio.to_thread(svc.store.save, previous)
-        log.error("no control sample to release at: release not sent")
-        return {
-            **_refuse("aborted", "no control sample within the mocap timeout: release not sent"),
+        self.sequencer.arm_release(d_l=d_l, dob=dob, on_release=released)
+        try:
+            await asyncio.wait({fired}, timeout=cfg.failsafe.stale_mocap_timeout_s + 0.5)
+        finally:
+            if not fired.done():  # not taken by the control loop: never send it later
+                self.sequencer.cancel_release()
+        if not fired.done():  # no control sample: nothing was sent
+            fired.cancel()
+            with contextlib.suppress(StateStoreError, ValueError):
+                payload.record = await asyncio.to_thread(payload.store.save, previous)
+            log.error("no control sample to release at: release not sent")
+            return {
+                **_refuse(
+                    "aborted", "no control sample within the mocap timeout: release not sent"
+                ),
+                "accepted": True,
+            }
+        ack_task, t_release_s = fired.result()
+        missed_at_release = law.missed_samples
+        log.info("release sent: %g kg, dob=%s, method=%s", mass_kg, dob, method)
+        try:
+            ack = await ack_task
+        except Exception as exc:
+            ack = {"error": str(exc)}
+        result = ack.get("result")
+        self.recorder.event(time.monotonic(), "release_ack", result=result, ack=ack)
+        if result != 0:
+            # Stays release_pending: the payload may or may not have gone; never re-sent.
+            log.error("release not acknowledged as accepted: %s", ack)
+        else:
+            try:
+                payload.record = await asyncio.to_thread(
+                    payload.store.record_released, mass_kg=mass_kg, source="vehicle"
+                )
+            except (StateStoreError, ValueError) as exc:  # pending is on disk: still no re-send
+                log.error("cannot persist released (%s); the state file says release_pending", exc)
+        try:
+            async with asyncio.timeout(cfg.payload.window_s + 3.0):
+                while not law.drop_window_done:
+                    if self.failsafe.reason is not None:
+                        break
+                    self.control.window_done.clear()
+                    await self.control.window_done.wait()
+        except TimeoutError:
+            pass
+        report: dict[str, Any] = {
             "accepted": True,
+            "mass_kg": mass_kg,
+            "dob": dob,
+            "method": method,
+            "log": str(self.log_path) if self.log_path else None,
+            "release_result": result,
         }
-    ack_task, t_release_s = fired.result()
-    missed_at_release = law.missed_samples
-    log.info("release sent: %g kg, dob=%s, method=%s", mass_kg, dob, method)
-    try:
-        ack = await ack_task
-    except Exception as exc:
-        ack = {"error": str(exc)}
-    result = ack.get("result")
-    svc.log_event(time.monotonic(), "release_ack", result=result, ack=ack)
-    if result != 0:
-        # Stays release_pending: the payload may or may not have gone; never re-sent.
-        log.error("release not acknowledged as accepted: %s", ack)
-    else:
-        try:
-            svc.payload_state = await asyncio.to_thread(
-                svc.store.record_released, mass_kg=mass_kg, source="vehicle"
-            )
-        except (StateStoreError, ValueError) as exc:  # pending is on disk: still no re-send
-            log.error("cannot persist released (%s); the state file says release_pending", exc)
-    try:
-        async with asyncio.timeout(cfg.payload.window_s + 3.0):
-            while not law.drop_window_done:
-                if svc.failsafe is not None:
-                    break
-                svc.window_done.clear()
-                await svc.window_done.wait()
-    except TimeoutError:
-        pass
-    report: dict[str, Any] = {
-        "accepted": True,
-        "mass_kg": mass_kg,
-        "dob": dob,
-        "method": method,
-        "log": str(svc.log_path) if svc.log_path else None,
-        "release_result": result,
-    }
-    if not law.drop_window_done:
-        report.update(completed=False, code="aborted", error=f"window incomplete ({svc.failsafe})")
-    else:
-        w = law.drop_window()
-        try:
-            met = compute_drop_metrics(
-                w.t_s, w.z_m, w.z_ref_m, t_release_s, cfg.payload.window_s, 1.0 / law.dt_s
-            )
+        if not law.drop_window_done:
             report.update(
-                completed=result == 0,
-                code="ok" if result == 0 else "aborted",
-                error=None if result == 0 else f"release ack result {result}",
-                l2_m=met.l2_m,
-                max_dev_m=met.max_dev_m,
-                ss_err_m=met.ss_err_m,
-                n_samples=met.n_samples,
-                # loop health over the window: mocap frames the loop never saw, and the
-                # longest time between two control samples
-                missed_samples=law.missed_samples - missed_at_release,
-                max_sample_gap_s=float(np.max(np.diff(w.t_s))) if w.t_s.size > 1 else None,
+                completed=False, code="aborted", error=f"window incomplete ({self.failsafe.reason})"
             )
-        except ValueError as exc:
-            report.update(completed=False, code="aborted", error=f"metrics: {exc}")
-    svc.log_report(report)
-    return report
+        else:
+            w = law.drop_window()
+            try:
+                met = compute_drop_metrics(
+                    w.t_s, w.z_m, w.z_ref_m, t_release_s, cfg.payload.window_s, 1.0 / law.dt_s
+                )
+                report.update(
+                    completed=result == 0,
+                    code="ok" if result == 0 else "aborted",
+                    error=None if result == 0 else f"release ack result {result}",
+                    l2_m=met.l2_m,
+                    max_dev_m=met.max_dev_m,
+                    ss_err_m=met.ss_err_m,
+                    n_samples=met.n_samples,
+                    # loop health over the window: mocap frames the loop never saw, and the
+                    # longest time between two control samples
+                    missed_samples=law.missed_samples - missed_at_release,
+                    max_sample_gap_s=float(np.max(np.diff(w.t_s))) if w.t_s.size > 1 else None,
+                )
+            except ValueError as exc:
+                report.update(completed=False, code="aborted", error=f"metrics: {exc}")
+        self.recorder.report(report)
+        return report

@@ -1,0 +1,250 @@
+"""The mission API's command handlers: takeoff, goto, drop (:mod:`companion.daemon.drop`),
+land and status."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from companion.config import CompanionConfig
+from companion.daemon.busy import CommandSlot
+from companion.daemon.control_loop import ControlLoop
+from companion.daemon.drop import DropSequence, refuse
+from companion.daemon.failsafe import Failsafe
+from companion.daemon.hover import HoverDetector
+from companion.daemon.mocap_input import MocapInput
+from companion.daemon.offboard import OffboardEntry
+from companion.daemon.payload import PayloadTracker
+from companion.daemon.recording import DaemonRecorder
+from companion.daemon.vehicle_link import VehicleLink
+from companion.daemon.watchdog import Watchdog
+from companion.flight.sequencer import FlightSequencer
+from companion.tasks import wait_until
+from mission.schema import DropRequest, GotoRequest, LandRequest, StatusRequest, TakeoffRequest
+
+__all__ = ["MissionCommands"]
+
+log = logging.getLogger(__name__)
+
+_OK: dict[str, Any] = {"accepted": True, "completed": True, "code": "ok", "error": None}
+
+
+def _aborted(error: str) -> dict[str, Any]:
+    """Accepted, then not completed."""
+    return {**refuse("aborted", error), "accepted": True}
+
+
+class MissionCommands:
+    """The handler of :class:`~companion.daemon.mission_api.MissionApiServer`."""
+
+    def __init__(
+        self,
+        *,
+        config: CompanionConfig,
+        link: VehicleLink,
+        mocap: MocapInput,
+        sequencer: FlightSequencer,
+        offboard: OffboardEntry,
+        control: ControlLoop,
+        failsafe: Failsafe,
+        hover: HoverDetector,
+        payload: PayloadTracker,
+        slot: CommandSlot,
+        drops: DropSequence,
+        watchdog: Watchdog,
+        recorder: DaemonRecorder,
+        log_path: Path | None,
+    ) -> None:
+        self.config = config
+        self.link = link
+        self.mocap = mocap
+        self.sequencer = sequencer
+        self.law = sequencer.law
+        self.offboard = offboard
+        self.control = control
+        self.failsafe = failsafe
+        self.hover = hover
+        self.payload = payload
+        self.slot = slot
+        self.drops = drops
+        self.watchdog = watchdog
+        self.recorder = recorder
+        self.log_path = log_path
+        #: Mocap altitude of the take-off point (m): ``alt_m`` is measured from here.
+        self.z_ground_m = 0.0
+
+    # ------------------------------------------------------------------ predicates
+    def _above(self, z_m: float) -> bool:
+        lp = self.mocap.latest
+        return lp is not None and lp.pose.z_m >= z_m
+
+    def _mocap_fresh(self) -> bool:
+        return self.mocap.age_s() <= self.config.failsafe.stale_mocap_timeout_s
+
+    def _near(self, z_m: float, tol_m: float, max_speed_m_s: float) -> bool:
+        lp = self.mocap.latest
+        return (
+            lp is not None
+            and abs(lp.pose.z_m - z_m) <= tol_m
+            and abs(self.hover.vz_m_s) <= max_speed_m_s
+            and self._mocap_fresh()
+        )
+
+    # ------------------------------------------------------------------ commands
+    async def takeoff(self, req: TakeoffRequest) -> dict[str, Any]:
+        if self.slot.busy:
+            return refuse("busy", f"{self.slot.busy} in progress")
+        if not self._mocap_fresh():
+            return refuse("failsafe", "no fresh mocap pose")
+        if not self.link.link_up:
+            return refuse("failsafe", "MAVLink link down")
+        h = self.config.hover
+        with self.slot.hold("takeoff"):
+            try:
+                async with asyncio.timeout(h.takeoff_timeout_s):
+                    st = self.link.state
+                    if not st.armed or st.landed_state == "ON_GROUND":
+                        assert self.mocap.latest is not None
+                        self.z_ground_m = self.mocap.latest.pose.z_m
+                        await self.link.arm()
+                        await self.link.takeoff(req.alt_m)
+                        target = self.z_ground_m + req.alt_m - 0.1
+                        await wait_until(
+                            lambda: self._above(target) and st.landed_state == "IN_AIR"
+                        )
+                        # The autopilot's climb has ended: at the altitude, no longer moving.
+                        z_alt = self.z_ground_m + req.alt_m
+                        await wait_until(lambda: self._near(z_alt, h.tolerance_m, h.max_speed_m_s))
+                    self.failsafe.clear()
+                    await self.offboard.enter(self.z_ground_m + req.alt_m)
+                    if h.settle_s > 0.0:
+                        await asyncio.sleep(h.settle_s)
+                    await wait_until(lambda: self.hover.hovering)
+            except TimeoutError:
+                return _aborted("takeoff did not settle in time")
+            except Exception as exc:
+                log.exception("takeoff failed")
+                return _aborted(f"takeoff failed: {exc}")
+        return dict(_OK)
+
+    async def drop(self, req: DropRequest) -> dict[str, Any]:
+        return await self.drops.run(req.mass_kg, req.dob, req.method)
+
+    async def goto(self, req: GotoRequest) -> dict[str, Any]:
+        """Fly to ``(x_m, y_m)`` (mocap frame) at ``alt_m`` above the take-off point.
+
+        The hold point moves along a straight line at ``hover.goto_speed_m_s`` (a ramp, so the
+        baseline controller is never handed a step), then the vehicle must hover steadily at
+        the goal within ``hover.tolerance_m`` in xy and z.
+        """
+        if self.slot.busy:
+            return refuse("busy", f"{self.slot.busy} in progress")
+        if not self.sequencer.controlling or self.failsafe.reason is not None:
+            return refuse("not_offboard", "goto needs the daemon in control (take off first)")
+        h, law = self.config.hover, self.law
+        x0, y0 = law.reference_xy_m
+        z0 = law.z_ref_m
+        z1 = z0 if req.alt_m is None else self.z_ground_m + req.alt_m
+        dist_m = math.dist((x0, y0, z0), (req.x_m, req.y_m, z1))
+        duration_s = dist_m / h.goto_speed_m_s
+        with self.slot.hold("goto"):
+            try:
+                async with asyncio.timeout(duration_s + h.takeoff_timeout_s):
+                    t0 = time.monotonic()
+                    while True:
+                        elapsed = (time.monotonic() - t0) / duration_s if duration_s > 0 else 1.0
+                        f = min(1.0, elapsed)
+                        law.set_reference(
+                            z_ref_m=z0 + f * (z1 - z0),
+                            x_m=x0 + f * (req.x_m - x0),
+                            y_m=y0 + f * (req.y_m - y0),
+                            yaw_deg=law.yaw_deg,
+                        )
+                        if f >= 1.0:
+                            break
+                        await asyncio.sleep(0.02)
+                        if self.failsafe.reason is not None or not self.sequencer.controlling:
+                            return _aborted("control lost during goto")
+
+                    def arrived() -> bool:
+                        lp = self.mocap.latest
+                        return (
+                            lp is not None
+                            and self.hover.hovering
+                            and math.hypot(lp.pose.x_m - req.x_m, lp.pose.y_m - req.y_m)
+                            <= h.tolerance_m
+                        )
+
+                    await wait_until(arrived)
+            except TimeoutError:
+                return _aborted("goto did not arrive in time")
+        self.recorder.event(time.monotonic(), "mode", action="goto", x_m=req.x_m, y_m=req.y_m)
+        return dict(_OK)
+
+    async def land(self, req: LandRequest) -> dict[str, Any]:
+        if self.slot.busy:
+            return refuse("busy", f"{self.slot.busy} in progress")
+        with self.slot.hold("land"):
+            try:
+                self.sequencer.disengage()
+                self.hover.reset()
+                self.law.set_dob("none")
+                if self.link.state.flight_mode == "OFFBOARD":
+                    with contextlib.suppress(Exception):
+                        await self.link.offboard.stop()
+                await self.link.land()
+                self.recorder.event(time.monotonic(), "mode", action="land")
+                async with asyncio.timeout(self.config.hover.takeoff_timeout_s):
+                    await wait_until(lambda: self.link.state.landed_state == "ON_GROUND")
+                self.failsafe.clear()
+            except Exception as exc:
+                log.exception("land failed")
+                return _aborted(f"land failed: {exc}")
+        return dict(_OK)
+
+    async def status(self, req: StatusRequest) -> dict[str, Any]:
+        link, st = self.link, self.link.state
+        lp = self.mocap.latest
+        return {
+            "accepted": True,
+            "completed": True,
+            "code": "ok",
+            "armed": st.armed,
+            "flight_mode": st.flight_mode,
+            "landed_state": st.landed_state,
+            "alt_m": None if lp is None else lp.pose.z_m - self.z_ground_m,
+            "hovering": self.hover.hovering,
+            "payload_released": self.payload.released,
+            "payload_state": self.payload.record.payload.value,
+            "failsafe": self.failsafe.reason,
+            "log": str(self.log_path) if self.log_path else None,
+            "controlling": self.sequencer.controlling,
+            "busy": self.slot.busy,
+            "mode": self.config.control.mode,
+            "dob": self.law.dob_mode,
+            "autopilot": link.autopilot,
+            "hover_thrust": link.hover_thrust,
+            "link_up": link.link_up,
+            "reconnects": link.reconnects,
+            "mocap_age_s": None if lp is None else self.mocap.age_s(),
+            "mocap": self.mocap.stats(),
+            "samples": self.control.samples,
+            "missed_samples": self.law.missed_samples,
+            "caught_up_samples": self.control.caught_up_samples,
+            "setpoints_sent": link.setpoints_sent,
+            "vision_sent": link.vision_sent,
+            "torch_loaded": "torch" in sys.modules,
+            "loop_iterations": self.control.loop_iterations,
+            "watchdog": {
+                "enabled": self.watchdog.enabled,
+                "pings_sent": self.watchdog.pings_sent,
+                "pings_withheld": self.watchdog.pings_withheld,
+            },
+            "autopilot_thrust": link.autopilot_thrust,
+        }

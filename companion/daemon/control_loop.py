@@ -1,0 +1,104 @@
+"""The control loop: every mocap frame through the flight sequencer, event-driven at the mocap
+rate, plus the checks that must run every iteration (stale mocap, the autopilot leaving
+offboard) and the systemd watchdog feed."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+
+from companion.config import CompanionConfig
+from companion.daemon.failsafe import Failsafe
+from companion.daemon.hover import HoverDetector
+from companion.daemon.mocap_input import MocapInput
+from companion.daemon.recording import DaemonRecorder
+from companion.daemon.vehicle_link import VehicleLink
+from companion.daemon.watchdog import Watchdog
+from companion.flight.sequencer import FlightSequencer, Phase
+from companion.flight.vehicle import Frame
+
+__all__ = ["ControlLoop"]
+
+log = logging.getLogger(__name__)
+
+
+class ControlLoop:
+    """:meth:`run` waits for mocap frames and steps them all (the discrete-time filters see
+    every sample; only the newest frame's setpoint is sent). The watchdog is fed once per
+    iteration (a batch of frames or a stale-mocap timeout), so a stalled loop stops the
+    ``WATCHDOG=1`` pings."""
+
+    def __init__(
+        self,
+        *,
+        config: CompanionConfig,
+        mocap: MocapInput,
+        sequencer: FlightSequencer,
+        link: VehicleLink,
+        failsafe: Failsafe,
+        hover: HoverDetector,
+        watchdog: Watchdog,
+        recorder: DaemonRecorder,
+    ) -> None:
+        self.config = config
+        self.mocap = mocap
+        self.sequencer = sequencer
+        self.link = link
+        self.failsafe = failsafe
+        self.hover = hover
+        self.watchdog = watchdog
+        self.recorder = recorder
+        #: Set after the first iteration (then systemd gets ``READY=1``).
+        self.running = asyncio.Event()
+        #: Set after every batch of frames while a drop window is complete.
+        self.window_done = asyncio.Event()
+        self.samples = 0
+        self.loop_iterations = 0
+        #: Frames stepped without a setpoint of their own (a backlog of mocap frames).
+        self.caught_up_samples = 0
+        self._stall_s = 0.0
+
+    def request_stall(self, duration_s: float) -> None:
+        """Test hook (``debug.allow_stall``): the next iteration stops for ``duration_s``."""
+        self._stall_s = duration_s
+        self.mocap.wake()
+
+    async def run(self) -> None:
+        timeout_s = self.config.failsafe.stale_mocap_timeout_s
+        seq, fs, law = self.sequencer, self.failsafe, self.sequencer.law
+        while True:
+            batch = await self.mocap.wait_poses(timeout_s)
+            self.watchdog.feed()  # every iteration: liveness of the loop, not of the mocap
+            self.loop_iterations += 1
+            self.running.set()
+            if self._stall_s > 0.0:  # debug.allow_stall test hook: a stuck control loop
+                stall_s, self._stall_s = self._stall_s, 0.0
+                log.warning("debug stall: control loop stopped for %.2f s", stall_s)
+                self.recorder.event(time.monotonic(), "debug_stall", duration_s=stall_s)
+                await asyncio.sleep(stall_s)
+                continue
+            if not batch:
+                # Decide on the pose's age, not on the wait: after the loop was blocked (GIL,
+                # load) the timeout can fire before a pose that has just arrived is delivered.
+                if seq.controlling and fs.reason is None and self.mocap.age_s() > timeout_s:
+                    fs.trigger("stale_mocap")
+                continue
+            if (
+                seq.phase is Phase.OFFBOARD
+                and self.link.state.flight_mode not in ("OFFBOARD", "UNKNOWN")
+                and fs.reason is None
+            ):
+                fs.trigger("offboard_lost")
+            self.caught_up_samples += len(batch) - 1
+            seq.step([Frame(pose=rp.pose, t_s=rp.t_rx_s) for rp in batch])
+            self.samples += len(batch)
+            for rp in batch:
+                self.hover.update(
+                    z_m=rp.pose.z_m,
+                    t_capture_s=rp.pose.t_us * 1e-6,
+                    z_ref_m=law.z_ref_m,
+                    active=seq.controlling,
+                )
+            if law.drop_window_done:
+                self.window_done.set()

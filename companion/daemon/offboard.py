@@ -1,0 +1,90 @@
+"""Offboard entry in the daemon (engage the sequencer, let it stream, switch, confirm) and
+the handback."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+
+from companion.config import CompanionConfig
+from companion.daemon.flight_vehicle import MavsdkFlightVehicle
+from companion.daemon.mocap_input import MocapInput
+from companion.daemon.recording import DaemonRecorder
+from companion.daemon.vehicle_link import VehicleLink
+from companion.flight.sequencer import FlightSequencer, Phase
+from companion.tasks import wait_until
+
+__all__ = ["OffboardEntry"]
+
+log = logging.getLogger(__name__)
+
+#: How long the autopilot may take to report offboard after the request (MAVSDK's own
+#: command timeout is about 2 s).
+CONFIRM_TIMEOUT_S = 3.0
+#: How long the handback on shutdown may take before the daemon exits anyway.
+HANDBACK_TIMEOUT_S = 1.0
+
+
+class OffboardEntry:
+    """Takes control at the newest mocap pose with the configured DOB running from here (it
+    starts at zero state; a hybrid drop keeps its state). The sequencer streams setpoints for
+    ``stream_s`` of mocap frames, then this asks MAVSDK for offboard and waits until the
+    autopilot reports it."""
+
+    def __init__(
+        self,
+        *,
+        config: CompanionConfig,
+        sequencer: FlightSequencer,
+        vehicle: MavsdkFlightVehicle,
+        link: VehicleLink,
+        mocap: MocapInput,
+        recorder: DaemonRecorder,
+    ) -> None:
+        self.config = config
+        self.sequencer = sequencer
+        self.vehicle = vehicle
+        self.link = link
+        self.mocap = mocap
+        self.recorder = recorder
+
+    async def enter(self, z_ref_m: float) -> None:
+        """Engage and switch to offboard; raises on a refused or unconfirmed switch (the
+        sequencer then stays engaged: the caller's failsafe or handback stops it)."""
+        rp = self.mocap.latest
+        if rp is None:
+            raise RuntimeError("no mocap pose to engage at")
+        seq = self.sequencer
+        self.vehicle.offboard_requested.clear()
+        info = seq.engage(z_ref_m=z_ref_m, pose=rp.pose, t_s=rp.t_rx_s, dob=self.config.control.dob)
+        self.recorder.event(
+            time.monotonic(), "mode", action="engage", engage_thrust=info.thrust_norm
+        )
+        async with asyncio.timeout(seq.stream_s + CONFIRM_TIMEOUT_S):
+            await self.vehicle.offboard_requested.wait()
+        self.vehicle.offboard_requested.clear()
+        await self.link.start_offboard()
+        async with asyncio.timeout(CONFIRM_TIMEOUT_S):
+            await wait_until(lambda: seq.phase is Phase.OFFBOARD)
+        self.recorder.event(
+            time.monotonic(),
+            "mode",
+            action="offboard",
+            z_ref_m=z_ref_m,
+            engage_thrust=info.thrust_norm,
+            engage_thrust_source=info.source,
+        )
+
+    async def hand_back(self, reason: str) -> None:
+        """Stop commanding and hand control back to the autopilot (offboard stop → hold),
+        if the daemon was commanding or the autopilot is still in offboard."""
+        if not (self.sequencer.controlling or self.link.state.flight_mode == "OFFBOARD"):
+            return
+        self.sequencer.disengage()
+        self.recorder.event(time.monotonic(), "mode", action="handback", reason=reason)
+        try:
+            async with asyncio.timeout(HANDBACK_TIMEOUT_S):
+                await self.link.stop_offboard_hold()
+        except Exception as exc:
+            log.warning("handing control back (%s) failed: %s", reason, exc)
