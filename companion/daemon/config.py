@@ -34,6 +34,7 @@ __all__ = [
     "HoverConfig",
     "LimitsConfig",
     "LogConfig",
+    "MocapConfig",
     "PayloadConfig",
     "PredictorConfig",
     "ReleaseConfig",
@@ -74,6 +75,24 @@ class ZenohConfig(_Model):
     mocap_key: str | None = None
     #: Extra zenoh config (path -> value), e.g. TLS and access control.
     extra: dict[str, Any] = Field(default_factory=dict)
+
+
+class MocapConfig(_Model):
+    """The mocap stream as the autopilot sees it: each newest pose is forwarded as a
+    VISION_POSITION_ESTIMATE for the autopilot's estimator (PX4 EKF2, ArduPilot EKF3)."""
+
+    #: Forward poses to the autopilot. Off only when the autopilot has another position
+    #: source; the preflight check then warns if its estimator still waits for vision.
+    forward_vision: bool = True
+    #: 1-σ noise of the mocap position, metres (x, y, z variances of the forwarded covariance).
+    #: PX4 uses max(this², EKF2_EVP_NOISE², (0.01 m)²) unless EKF2_EV_NOISE_MD = 1.
+    position_noise_m: float = Field(0.001, gt=0.0, le=1.0)
+    #: 1-σ noise of the mocap roll, pitch and yaw, radians (floored by EKF2_EVA_NOISE on PX4).
+    attitude_noise_rad: float = Field(0.005, gt=0.0, le=1.0)
+    #: A pose's capture time (``Pose.t_us``, Unix epoch on the mocap host) further than this
+    #: from the companion's clock means the two clocks are not synchronised; such a pose is
+    #: stamped with its forwarding time instead (no latency compensation), seconds.
+    max_capture_skew_s: float = Field(0.5, gt=0.0, le=10.0)
 
 
 class ControlConfig(_Model):
@@ -179,6 +198,13 @@ class FailsafeConfig(_Model):
     reconnect_max_s: float = Field(8.0, gt=0.0)
     reconnect_jitter: float = Field(0.25, ge=0.0, le=1.0)
     resume_offboard_after_reconnect: bool = False
+    #: Offboard entry is refused when the mocap altitude and the autopilot's altitude differ
+    #: by more than this, metres (the two frames disagree: a jump at the switch).
+    max_mocap_autopilot_dz_m: float = Field(0.1, gt=0.0)
+    #: The autopilot's offboard-loss timeout (PX4 COM_OF_LOSS_T, ArduPilot GUID_TIMEOUT) may
+    #: exceed ``stale_mocap_timeout_s`` by at most this, seconds: it is the backstop when the
+    #: daemon itself stops sending.
+    offboard_loss_margin_s: float = Field(1.0, ge=0.0)
 
 
 class LogConfig(_Model):
@@ -225,6 +251,7 @@ class CompanionConfig(_Model):
 
     vehicle: VehicleConfig = VehicleConfig()
     zenoh: ZenohConfig = ZenohConfig()
+    mocap: MocapConfig = MocapConfig()
     control: ControlConfig = ControlConfig()
     limits: LimitsConfig = LimitsConfig()
     hover: HoverConfig = HoverConfig()
