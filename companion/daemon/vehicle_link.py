@@ -11,6 +11,18 @@ and returns in ≈ 3 µs, so :meth:`send_attitude`, :meth:`send_position_ned` an
 :meth:`send_vision` call it directly on the event loop. Everything that waits for an ack
 (arm, takeoff, offboard start/stop, the release) goes through the asyncio API.
 
+Preflight parameters: at connect the link reads the autopilot parameters that
+:func:`companion.daemon.preflight.required_params` names for the detected autopilot and this
+config into :attr:`VehicleLink.params` (unreadable ones are left out, their errors in
+:attr:`VehicleLink.params_unread`); :meth:`VehicleLink.check_connect` runs the preflight rules
+on them.
+
+Vision: :meth:`VehicleLink.send_vision` forwards a pose as VISION_POSITION_ESTIMATE with the
+covariance of ``mocap.position_noise_m`` / ``mocap.attitude_noise_rad`` and the pose's capture
+time. MAVSDK reads ``time_usec`` as Unix-epoch microseconds (the ``Pose.t_us`` convention) and,
+with timesync enabled (done at connect), moves it into the autopilot's time base; PX4's EKF2
+then fuses the pose at its capture time (``timestamp_sample``) rather than at arrival.
+
 Payload release goes through ``mavlink_direct.send_command`` with a raw COMMAND_LONG
 (DO_GRIPPER, DO_SET_ACTUATOR or DO_SET_SERVO), never the Gripper plugin (4.1 mishandles the
 IN_PROGRESS ack).
@@ -52,15 +64,16 @@ from mavsdk.asyncio.plugins.mocap import (
     VisionPositionEstimate,
 )
 from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync, PositionNedYaw
-from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.param import ParamAsync, ParamError, ParamResult
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
+from companion.daemon import preflight
 from companion.daemon.config import CompanionConfig
 from companion.errors import VehicleLinkError
 from companion.pose import Pose
 from companion.tasks import cancel_and_wait
 
-__all__ = ["VehicleLink", "VehicleState", "backoff_delays", "pose_to_ned"]
+__all__ = ["VehicleLink", "VehicleState", "backoff_delays", "pose_covariance", "pose_to_ned"]
 
 log = logging.getLogger(__name__)
 
@@ -124,6 +137,20 @@ def pose_to_ned(pose: Pose) -> tuple[float, float, float, float, float, float]:
     return pose.x_m, -pose.y_m, -pose.z_m, roll, -pitch, -yaw
 
 
+def pose_covariance(position_noise_m: float, attitude_noise_rad: float) -> list[float]:
+    """The 21-value upper triangle (row-major) of the 6×6 pose covariance of x, y, z, roll,
+    pitch, yaw for independent errors of 1-σ ``position_noise_m`` (m) and
+    ``attitude_noise_rad`` (rad): the form of MAVLink's ``covariance`` field and of MAVSDK's
+    ``Covariance``. The diagonal sits at indices 0, 6, 11, 15, 18, 20 (what PX4 reads).
+
+    >>> c = pose_covariance(0.01, 0.1)
+    >>> len(c), [round(c[i], 6) for i in (0, 6, 11, 15, 18, 20)], sum(v != 0.0 for v in c)
+    (21, [0.0001, 0.0001, 0.0001, 0.01, 0.01, 0.01], 6)
+    """
+    variances = [position_noise_m**2] * 3 + [attitude_noise_rad**2] * 3
+    return [variances[row] if col == row else 0.0 for row in range(6) for col in range(row, 6)]
+
+
 class VehicleLink:
     """Async context manager owning the MAVSDK instance and the telemetry loops."""
 
@@ -138,6 +165,12 @@ class VehicleLink:
         self.setpoints_sent = 0
         self.setpoints_skipped = 0
         self.vision_sent = 0
+        #: Poses forwarded with their forwarding time because their capture time was more
+        #: than ``mocap.max_capture_skew_s`` off the companion's clock.
+        self.vision_restamped = 0
+        #: Preflight parameters read at connect (name → value) and those that failed (→ why).
+        self.params: dict[str, float] = {}
+        self.params_unread: dict[str, str] = {}
         #: Collective thrust (0..1) of the autopilot's last ATTITUDE_TARGET and when it came.
         self.autopilot_thrust: float | None = None
         self.autopilot_thrust_t_s = -math.inf
@@ -150,7 +183,9 @@ class VehicleLink:
         self._sp_att: Any = None
         self._sp_pos: Any = None
         self._mocap_sync: Any = None
-        self._cov_nan = Covariance([math.nan])
+        mc = config.mocap
+        self._cov = Covariance(pose_covariance(mc.position_noise_m, mc.attitude_noise_rad))
+        self._max_skew_us = round(mc.max_capture_skew_s * 1e6)
 
     # ------------------------------------------------------------------ lifecycle
     async def __aenter__(self) -> VehicleLink:
@@ -166,6 +201,9 @@ class VehicleLink:
                 )
             self._system = system
             self._sysid = int(await system.get_system_id())
+            # TIMESYNC with the autopilot: MAVSDK then maps the vision capture times into the
+            # autopilot's clock and answers PX4's own TIMESYNC requests.
+            await system.enable_timesync()
             self.telemetry = TelemetryAsync(system)
             self.action = ActionAsync(system)
             self.offboard = OffboardAsync(system)
@@ -180,6 +218,7 @@ class VehicleLink:
             await self._read_hover_thrust()
             if self._cfg.control.mode == "thrust" and self.autopilot == "ardupilot":
                 await self._enable_ardupilot_thrust()
+            await self._read_preflight_params()
         except BaseException:
             self._mavsdk.destroy()
             raise
@@ -245,6 +284,37 @@ class VehicleLink:
             self.hover_thrust_source = name
         else:
             log.warning("%s = %r is not a hover thrust; using %.3f", name, value, self.hover_thrust)
+
+    async def _read_param(self, spec: preflight.ParamSpec) -> float:
+        """One parameter by its MAVLink type, trying the other type if MAVSDK says the
+        autopilot stores it differently."""
+        getters = (self.param.get_param_int, self.param.get_param_float)
+        first, second = getters if spec.is_int else getters[::-1]
+        try:
+            return float(await first(spec.name))
+        except ParamError as exc:
+            if exc.result != ParamResult.WRONG_TYPE:
+                raise
+        return float(await second(spec.name))
+
+    async def _read_preflight_params(self) -> None:
+        """Read what the preflight rules need; a parameter that cannot be read (absent from
+        this firmware: MAVSDK gives up after 3 s) is left out and its error kept."""
+        for spec in preflight.required_params(self.autopilot, self._cfg):
+            try:
+                async with asyncio.timeout(5.0):
+                    self.params[spec.name] = await self._read_param(spec)
+            except Exception as exc:
+                self.params_unread[spec.name] = str(exc) or type(exc).__name__
+                log.warning("cannot read autopilot parameter %s: %s", spec.name, exc)
+        log.info("preflight parameters: %s", self.params)
+
+    def check_connect(self) -> list[preflight.Finding]:
+        """The connect-time preflight findings for this autopilot, its parameters as read at
+        connect and the daemon's config (:func:`companion.daemon.preflight.check_connect`)."""
+        return preflight.check_connect(
+            autopilot=self.autopilot, params=self.params, config=self._cfg
+        )
 
     async def _enable_ardupilot_thrust(self) -> None:
         try:
@@ -365,13 +435,31 @@ class VehicleLink:
         self.setpoints_sent += 1
         return True
 
+    def vision_time_us(self, pose: Pose, now_us: int | None = None) -> int:
+        """The ``time_usec`` (Unix epoch, µs) to forward ``pose`` with: its capture time, or
+        ``now_us`` (default: the clock now) when the capture time is more than
+        ``mocap.max_capture_skew_s`` away from it (mocap host clock not synchronised)."""
+        now = time.time_ns() // 1000 if now_us is None else now_us
+        if abs(now - pose.t_us) <= self._max_skew_us:
+            return pose.t_us
+        if self.vision_restamped % 1000 == 0:
+            log.warning(
+                "mocap capture time %+.3f s off the companion's clock: forwarding vision with "
+                "arrival time (synchronise the mocap host's clock)",
+                (pose.t_us - now) / 1e6,
+            )
+        self.vision_restamped += 1
+        return now
+
     def send_vision(self, pose: Pose) -> None:
-        """Forward a mocap pose as VISION_POSITION_ESTIMATE (NED, covariance unknown)."""
-        if not self.link_up:
+        """Forward a mocap pose as VISION_POSITION_ESTIMATE (NED, with the configured noise
+        covariance and the capture time); nothing if ``mocap.forward_vision`` is off."""
+        if not self.link_up or not self._cfg.mocap.forward_vision:
             return
         n, e, d, roll, pitch, yaw = pose_to_ned(pose)
         est = VisionPositionEstimate(
-            pose.t_us, PositionBody(n, e, d), AngleBody(roll, pitch, yaw), self._cov_nan
+            self.vision_time_us(pose), PositionBody(n, e, d), AngleBody(roll, pitch, yaw),
+            self._cov,
         )
         try:
             self._mocap_sync.set_vision_position_estimate(est)
