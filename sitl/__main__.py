@@ -4,7 +4,12 @@ Usage::
 
     python -m sitl [--plant FILE] [--autopilot px4|ardupilot] [--api-port 14540]
                    [--gcs-port 14550] [--zenoh-listen tcp/127.0.0.1:7447] [--subject drone1]
-                   [--events FILE] [--sysid 1] [--hover-thrust-estimator] [--seed N] [-v]
+                   [--events FILE] [--sysid 1] [--hover-thrust-estimator] [--seed N]
+                   [--param NAME=VALUE ...] [-v]
+
+``--param`` (repeatable) sets an autopilot parameter before the link comes up, e.g.
+``--param EKF2_EV_CTRL=0`` to test the daemon's preflight check against a badly set autopilot.
+Unknown names and values that are not numbers are errors (exit status 2).
 
 When everything is up it prints exactly one line on stdout (flushed), e.g.::
 
@@ -43,6 +48,7 @@ from sitl.faults import FaultInjector, dump_reply
 from sitl.mavlink_endpoint import MavlinkEndpoint
 from sitl.mavlink_messages import HOME_ALT_M
 from sitl.mocap_publisher import MocapPublisher
+from sitl.params import apply_assignments
 from sitl.realtime import EventLog, RealtimeRunner, state_to_json
 from sitl.vehicle import SimVehicle
 
@@ -65,6 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="enable the autopilot's hover-thrust estimator")
     p.add_argument("--seed", type=int, default=None, help="fault RNG seed (default: plant seed)")
     p.add_argument("--tick-ms", type=float, default=4.0, help="real-time loop period, ms")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="set an autopilot parameter at start (repeatable)")
     p.add_argument("-v", "--verbose", action="count", default=0, help="-v info, -vv debug")
     return p
 
@@ -135,6 +143,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     vehicle = SimVehicle(plant, autopilot=args.autopilot, system_id=args.sysid,
                          hover_thrust_estimator=args.hover_thrust_estimator,
                          home_alt_amsl_m=HOME_ALT_M)
+    param_errors = apply_assignments(vehicle.params, args.param)
+    for error in param_errors:
+        _log.error("--param %s", error)
+    if param_errors:
+        return 2
     faults = FaultInjector(seed=plant.seed if args.seed is None else args.seed)
     if args.tick_ms <= 0.0 or args.tick_ms > 50.0:
         _log.error("--tick-ms must be in (0, 50]")

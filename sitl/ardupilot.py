@@ -10,7 +10,8 @@ SET_ATTITUDE_TARGET: with GUID_OPTIONS bit 3 (value 8) the thrust field is the c
 thrust; otherwise it is a climb-rate demand (0.5 = hold, 1 = WPNAV_SPEED_UP, 0 =
 WPNAV_SPEED_DN). No attitude target for GUID_TIMEOUT seconds → level hover (altitude held).
 MOT_THST_HOVER is learned in flight (MOT_HOVER_LEARN ≥ 1, 10 s time constant, level and
-steady only). Arming refusals and bad modes return FAILED (4), as ArduPilot does.
+steady only). Arming refusals and bad modes return FAILED (4), as ArduPilot does, and so does
+DO_SET_SERVO on an output whose SERVOn_FUNCTION is in use (a motor, ...).
 """
 
 from __future__ import annotations
@@ -33,6 +34,9 @@ _MODE_NUMBER = {v: k for k, v in ARDUPILOT_MODES.items()}
 _BEHAVIOUR = {"stabilize": Behaviour.HOLD, "alt_hold": Behaviour.LEVEL_HOVER,
               "guided": Behaviour.HOLD, "loiter": Behaviour.HOLD, "land": Behaviour.LAND}
 _HOVER_LEARN_TC_S = 10.0
+#: SERVOn_FUNCTION values DO_SET_SERVO may drive (ArduPilot's AP_ServoRelayEvents): disabled,
+#: RC pass-through, sprayer pump / spinner, gripper, RCIN1..RCIN16.
+_SET_SERVO_FUNCTIONS = frozenset({0, 1, 22, 23, 28, *range(51, 67)})
 _FORCE_MAGIC = 2989.0
 
 
@@ -211,6 +215,9 @@ class ArduPilotAutopilot(AutopilotCore):
         instance, pwm = prm[0], prm[1]
         if not (math.isfinite(instance) and math.isfinite(pwm)) or instance < 1 or pwm < 0:
             return mav.MAV_RESULT_DENIED
+        function = f"SERVO{int(instance)}_FUNCTION"
+        if function in self.params and int(self.params.get(function)) not in _SET_SERVO_FUNCTIONS:
+            return mav.MAV_RESULT_FAILED  # the output is in use (a motor, ...): refused
         cfg = self.plant.cfg
         if int(instance) == cfg.release_servo_instance and pwm >= cfg.release_servo_pwm_us:
             self.schedule_release("DO_SET_SERVO")

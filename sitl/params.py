@@ -15,12 +15,12 @@ True
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 from sitl.mav import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32
 
-__all__ = ["ParamEntry", "ParamStore"]
+__all__ = ["ParamEntry", "ParamStore", "apply_assignments"]
 
 
 @dataclass(slots=True)
@@ -70,8 +70,20 @@ _PX4: tuple[tuple[str, float, int, float, float], ...] = (
     ("COM_DISARM_PRFLT", 10.0, _R, -1.0, 20.0),  # s, < 0 disables
     ("COM_SPOOLUP_TIME", 1.0, _R, 0.0, 30.0),  # s
     ("LNDMC_TRIG_TIME", 1.0, _R, 0.1, 10.0),  # s
-    ("PD_GRIPPER_EN", 1, _I, 0.0, 1.0),
+    ("PD_GRIPPER_EN", 1, _I, 0.0, 1.0),  # PX4 default 0; set up as docs/deployment.md says
+    ("PD_GRIPPER_TYPE", 0, _I, -1.0, 0.0),  # 0 = servo
     ("PD_GRIPPER_TO", 1.0, _R, 0.0, 60.0),  # s
+    # EKF2 set up for mocap as docs/deployment.md says (PX4 defaults in the comments). The
+    # emulation's estimator does not read them; the daemon's preflight check does.
+    ("EKF2_EV_CTRL", 11, _I, 0.0, 15.0),  # bits: 1 hpos, 2 vpos, 4 vel, 8 yaw (default 0)
+    ("EKF2_HGT_REF", 3, _I, 0.0, 3.0),  # 0 baro, 1 GPS, 2 range, 3 vision (default 1)
+    ("EKF2_GPS_CTRL", 0, _I, 0.0, 15.0),  # default 7
+    ("EKF2_BARO_CTRL", 1, _I, 0.0, 1.0),  # default 1
+    ("EKF2_MAG_TYPE", 5, _I, 0.0, 6.0),  # 5 = none: yaw from vision (default 0)
+    ("EKF2_EV_DELAY", 0.0, _R, 0.0, 300.0),  # ms, on top of the vision timestamp (default 0)
+    ("EKF2_EV_NOISE_MD", 0, _I, 0.0, 1.0),  # 0: message variance, params as floor
+    ("EKF2_EVP_NOISE", 0.01, _R, 0.01, 1.0),  # m (default 0.1)
+    ("EKF2_EVA_NOISE", 0.05, _R, 0.05, 1.0),  # rad (default 0.1)
     ("SYS_AUTOSTART", 4001, _I, 0.0, 9999999.0),
 )
 
@@ -92,9 +104,34 @@ _ARDUPILOT: tuple[tuple[str, float, int, float, float], ...] = (
     ("WPNAV_SPEED_DN", 150.0, _R, 10.0, 500.0),  # cm/s
     ("LAND_SPEED", 50.0, _R, 30.0, 200.0),  # cm/s
     ("GUID_OPTIONS", 0, _I, 0.0, 65535.0),  # bit 3 (8): SET_ATTITUDE_TARGET thrust is thrust
-    ("GUID_TIMEOUT", 3.0, _R, 0.1, 5.0),  # s
+    ("GUID_TIMEOUT", 1.0, _R, 0.1, 5.0),  # s (ArduCopter default 3; docs/deployment.md: ≤ 1.2)
     ("DISARM_DELAY", 10, _I, 0.0, 127.0),  # s, auto-disarm on ground
     ("GRIP_ENABLE", 1, _I, 0.0, 1.0),
+    ("GRIP_TYPE", 1, _I, 0.0, 3.0),  # 1 = servo
+    # External navigation from the forwarded mocap, as docs/deployment.md says.
+    ("VISO_TYPE", 1, _I, 0.0, 3.0),  # 0 none, 1 MAVLink
+    ("EK3_SRC1_POSXY", 6, _I, 0.0, 6.0),  # 3 GPS, 6 ExternalNav
+    ("EK3_SRC1_VELXY", 0, _I, 0.0, 6.0),  # 0 none (VISION_POSITION_ESTIMATE has no velocity)
+    ("EK3_SRC1_POSZ", 6, _I, 0.0, 6.0),  # 1 baro, 3 GPS, 6 ExternalNav
+    ("EK3_SRC1_VELZ", 0, _I, 0.0, 6.0),
+    ("EK3_SRC1_YAW", 6, _I, 0.0, 8.0),  # 1 compass, 6 ExternalNav
+    # Outputs: 33..36 motors 1..4; 0 disabled, i.e. free for DO_SET_SERVO (the hook on 9).
+    ("SERVO1_FUNCTION", 33, _I, -1.0, 255.0),
+    ("SERVO2_FUNCTION", 34, _I, -1.0, 255.0),
+    ("SERVO3_FUNCTION", 35, _I, -1.0, 255.0),
+    ("SERVO4_FUNCTION", 36, _I, -1.0, 255.0),
+    ("SERVO5_FUNCTION", 0, _I, -1.0, 255.0),
+    ("SERVO6_FUNCTION", 0, _I, -1.0, 255.0),
+    ("SERVO7_FUNCTION", 0, _I, -1.0, 255.0),
+    ("SERVO8_FUNCTION", 0, _I, -1.0, 255.0),
+    ("SERVO9_FUNCTION", 0, _I, -1.0, 255.0),
+    ("SERVO10_FUNCTION", 0, _I, -1.0, 255.0),
+    ("SERVO11_FUNCTION", 0, _I, -1.0, 255.0),
+    ("SERVO12_FUNCTION", 0, _I, -1.0, 255.0),
+    ("SERVO13_FUNCTION", 0, _I, -1.0, 255.0),
+    ("SERVO14_FUNCTION", 0, _I, -1.0, 255.0),
+    ("SERVO15_FUNCTION", 0, _I, -1.0, 255.0),
+    ("SERVO16_FUNCTION", 0, _I, -1.0, 255.0),
     ("SYSID_THISMAV", 1, _I, 1.0, 255.0),
 )
 
@@ -174,3 +211,32 @@ class ParamStore:
             e.value = v
             self.version += 1
         return e.value
+
+
+def apply_assignments(params: ParamStore, assignments: Sequence[str]) -> list[str]:
+    """Apply ``NAME=VALUE`` assignments to ``params``; returns the errors (none: all set).
+
+    A value outside the parameter's range is clamped, as PARAM_SET would store it.
+
+    >>> p = ParamStore.px4()
+    >>> apply_assignments(p, ["EKF2_EV_CTRL=0", "COM_OF_LOSS_T=10"]), p.get("COM_OF_LOSS_T")
+    ([], 10.0)
+    >>> apply_assignments(p, ["NOPE=1", "PD_GRIPPER_EN", "MPC_Z_P=x"])
+    ['NOPE=1: unknown parameter', 'PD_GRIPPER_EN: expected NAME=VALUE',
+     "MPC_Z_P=x: 'x' is not a number"]
+    """
+    errors = []
+    for text in assignments:
+        name, sep, raw = text.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            errors.append(f"{text}: expected NAME=VALUE")
+            continue
+        try:
+            value = float(raw)
+        except ValueError:
+            errors.append(f"{text}: {raw.strip()!r} is not a number")
+            continue
+        if params.set(name, value) is None:
+            errors.append(f"{text}: unknown parameter")
+    return errors

@@ -285,6 +285,7 @@ def test_ardupilot_guid_options_thrust_semantics() -> None:
 def test_ardupilot_guided_timeout_level_hover() -> None:
     """No attitude target for GUID_TIMEOUT (3 s) → level hover, altitude held, logged."""
     v = _ap_guided_hover()
+    assert v.params.set("GUID_TIMEOUT", 3.0) == 3.0  # ArduCopter's default (the SITL's is 1 s)
     for _ in range(10):
         v.set_attitude_target(q_wxyz=(1, 0, 0, 0), thrust_norm=0.5)
         v.step(0.05)
