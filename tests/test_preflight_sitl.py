@@ -70,8 +70,9 @@ def test_preflight_px4_sitl_as_shipped_passes_and_mocap_matches_autopilot_z() ->
                     while not poses or link.state.t_s == 0.0:
                         assert time.monotonic() < deadline, "no pose or no local position"
                         await asyncio.sleep(0.05)
+                    assert link.autopilot_z_ned_m() == link.state.z_ned_m  # fresh
                     entry = preflight.check_offboard_entry(
-                        mocap_z_m=poses[-1].z_m, autopilot_z_ned_m=link.state.z_ned_m,
+                        mocap_z_m=poses[-1].z_m, autopilot_z_ned_m=link.autopilot_z_ned_m(),
                         config=cfg,
                     )
                     # The same check with the autopilot's altitude 0.3 m off is refused.

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import socket
 import struct
 import threading
@@ -216,3 +217,5 @@ async def test_vehicle_link_reads_the_preflight_parameters(port: int) -> None:
             assert link.params_unread == {}
             assert link.hover_thrust == pytest.approx(0.45)
             assert [f.severity.value for f in link.check_connect()] == ["info"]
+            # The fake sends no LOCAL_POSITION_NED: no autopilot altitude, offboard refused.
+            assert math.isnan(link.autopilot_z_ned_m())

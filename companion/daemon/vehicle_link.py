@@ -371,6 +371,13 @@ class VehicleLink:
                 self.autopilot_thrust = thrust
                 self.autopilot_thrust_t_s = time.monotonic()
 
+    def autopilot_z_ned_m(self, max_age_s: float = 0.5) -> float:
+        """The autopilot's local-position z (NED, metres) if reported within ``max_age_s``
+        seconds, else NaN (for :func:`companion.daemon.preflight.check_offboard_entry`)."""
+        if time.monotonic() - self.state.t_s > max_age_s:
+            return math.nan
+        return self.state.z_ned_m
+
     def commanded_thrust(self, max_age_s: float = 0.5) -> float | None:
         """The autopilot's commanded collective thrust (0..1) if reported within
         ``max_age_s`` seconds, else ``None``."""
