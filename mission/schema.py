@@ -103,6 +103,8 @@ class ReplyCode(StrEnum):
     PAYLOAD_UNKNOWN = "payload_unknown"
     BUSY = "busy"  #: another command is in progress
     FAILSAFE = "failsafe"  #: a failsafe is active
+    #: the autopilot's set-up fails a check the daemon makes before flying (see ``status``)
+    PREFLIGHT = "preflight"
     ABORTED = "aborted"  #: accepted, but stopped before completing
     UNSUPPORTED = "unsupported"  #: the daemon does not offer this command
     # request checks (server)

@@ -13,13 +13,14 @@ from pathlib import Path
 from typing import Any
 
 from companion.config import CompanionConfig
+from companion.daemon import preflight
 from companion.daemon.busy import CommandSlot
 from companion.daemon.control_loop import ControlLoop
 from companion.daemon.drop import DropSequence, refuse
 from companion.daemon.failsafe import Failsafe
 from companion.daemon.hover import HoverDetector
 from companion.daemon.mocap_input import MocapInput
-from companion.daemon.offboard import OffboardEntry
+from companion.daemon.offboard import OffboardEntry, OffboardRefusedError
 from companion.daemon.payload import PayloadTracker
 from companion.daemon.recording import DaemonRecorder
 from companion.daemon.vehicle_link import VehicleLink
@@ -60,6 +61,7 @@ class MissionCommands:
         watchdog: Watchdog,
         recorder: DaemonRecorder,
         log_path: Path | None,
+        preflight_findings: list[preflight.Finding],
     ) -> None:
         self.config = config
         self.link = link
@@ -76,6 +78,8 @@ class MissionCommands:
         self.watchdog = watchdog
         self.recorder = recorder
         self.log_path = log_path
+        #: What the connect-time checks of the autopilot's set-up found.
+        self.preflight_findings = preflight_findings
         #: Mocap altitude of the take-off point (m): ``alt_m`` is measured from here.
         self.z_ground_m = 0.0
 
@@ -104,6 +108,10 @@ class MissionCommands:
             return refuse("failsafe", "no fresh mocap pose")
         if not self.link.link_up:
             return refuse("failsafe", "MAVLink link down")
+        if preflight.has_errors(self.preflight_findings):
+            return refuse(
+                "preflight", preflight.format_findings(preflight.errors(self.preflight_findings))
+            )
         h = self.config.hover
         with self.slot.hold("takeoff"):
             try:
@@ -126,6 +134,8 @@ class MissionCommands:
                     if h.settle_s > 0.0:
                         await asyncio.sleep(h.settle_s)
                     await wait_until(lambda: self.hover.hovering)
+            except OffboardRefusedError as exc:
+                return _aborted(f"offboard refused: {exc}")
             except TimeoutError:
                 return _aborted("takeoff did not settle in time")
             except Exception as exc:
@@ -239,6 +249,8 @@ class MissionCommands:
             "caught_up_samples": self.control.caught_up_samples,
             "setpoints_sent": link.setpoints_sent,
             "vision_sent": link.vision_sent,
+            "vision_restamped": link.vision_restamped,
+            "preflight": [f.to_json() for f in self.preflight_findings],
             "torch_loaded": "torch" in sys.modules,
             "loop_iterations": self.control.loop_iterations,
             "watchdog": {

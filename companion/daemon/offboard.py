@@ -8,6 +8,7 @@ import logging
 import time
 
 from companion.config import CompanionConfig
+from companion.daemon import preflight
 from companion.daemon.flight_vehicle import MavsdkFlightVehicle
 from companion.daemon.mocap_input import MocapInput
 from companion.daemon.recording import DaemonRecorder
@@ -15,7 +16,7 @@ from companion.daemon.vehicle_link import VehicleLink
 from companion.flight.sequencer import FlightSequencer, Phase
 from companion.tasks import wait_until
 
-__all__ = ["OffboardEntry"]
+__all__ = ["OffboardEntry", "OffboardRefusedError"]
 
 log = logging.getLogger(__name__)
 
@@ -24,6 +25,10 @@ log = logging.getLogger(__name__)
 CONFIRM_TIMEOUT_S = 3.0
 #: How long the handback on shutdown may take before the daemon exits anyway.
 HANDBACK_TIMEOUT_S = 1.0
+
+
+class OffboardRefusedError(RuntimeError):
+    """Offboard entry refused before anything was commanded (the autopilot's set-up)."""
 
 
 class OffboardEntry:
@@ -55,6 +60,19 @@ class OffboardEntry:
         rp = self.mocap.latest
         if rp is None:
             raise RuntimeError("no mocap pose to engage at")
+        findings = preflight.check_offboard_entry(
+            mocap_z_m=rp.pose.z_m,
+            autopilot_z_ned_m=self.link.autopilot_z_ned_m(),
+            config=self.config,
+        )
+        if preflight.has_errors(findings):
+            self.recorder.event(
+                time.monotonic(),
+                "preflight",
+                stage="offboard",
+                findings=[f.to_json() for f in findings],
+            )
+            raise OffboardRefusedError(preflight.format_findings(preflight.errors(findings)))
         seq = self.sequencer
         self.vehicle.offboard_requested.clear()
         info = seq.engage(z_ref_m=z_ref_m, pose=rp.pose, t_s=rp.t_rx_s, dob=self.config.control.dob)

@@ -36,6 +36,7 @@ from types import TracebackType
 from companion.config import CompanionConfig
 from companion.control.design import design_for_mode
 from companion.control.law import ControlLaw
+from companion.daemon import preflight
 from companion.daemon.busy import CommandSlot
 from companion.daemon.commands import MissionCommands
 from companion.daemon.control_loop import ControlLoop
@@ -60,6 +61,12 @@ from companion.zenoh_session import open_session
 __all__ = ["CompanionService"]
 
 log = logging.getLogger(__name__)
+
+_SEVERITY_LEVEL = {
+    preflight.Severity.ERROR: logging.ERROR,
+    preflight.Severity.WARNING: logging.WARNING,
+    preflight.Severity.INFO: logging.INFO,
+}
 
 
 class CompanionService:
@@ -113,6 +120,12 @@ class CompanionService:
         )
         recorder = DaemonRecorder(writer)
         link = await st.enter_async_context(VehicleLink(config=cfg))
+        findings = link.check_connect()
+        for f in findings:
+            log.log(_SEVERITY_LEVEL[f.severity], "preflight: %s", f.message)
+        recorder.event(
+            time.monotonic(), "preflight", stage="connect", findings=[f.to_json() for f in findings]
+        )
         payload = PayloadTracker(
             config=cfg, store=StateStore(state_dir=cfg.state_directory, vehicle=cfg.vehicle.name)
         )
@@ -219,6 +232,7 @@ class CompanionService:
             watchdog=watchdog,
             recorder=recorder,
             log_path=self.log_path,
+            preflight_findings=findings,
         )
         authenticator = None
         if cfg.auth.token_file is not None:
