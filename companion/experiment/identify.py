@@ -216,14 +216,7 @@ def fly_excitation(
     def engage(t_s: float, frames: list[Frame]) -> bool:
         if not frames:
             return False
-        seq.engage(
-            z_ref_m=cfg.hover_alt_m,
-            pose=frames[-1].pose,
-            t_s=t_s,
-            dob="none",
-            yaw_deg=0.0,
-            thrust_norm=hover,
-        )
+        seq.engage(z_ref_m=cfg.hover_alt_m, pose=frames[-1].pose, t_s=t_s, dob="none")
         return True
 
     def excite(t_s: float, frames: list[Frame]) -> bool:

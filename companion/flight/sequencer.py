@@ -157,31 +157,21 @@ class FlightSequencer:
         pose: Pose,
         t_s: float,
         dob: DobMode,
-        yaw_deg: float | None = None,
-        thrust_norm: float | None = None,
     ) -> EngageInfo:
-        """Start commanding from ``pose`` (the newest frame), bumplessly: hold its xy and yaw
-        (``yaw_deg`` overrides the pose's), take ``z_ref_m`` as the altitude reference and run
-        ``dob`` from here (it starts at zero state). In thrust mode the altitude controller
-        starts from the thrust the autopilot commands now (it carries the payload's weight),
-        else from the hover parameter; ``thrust_norm`` overrides both."""
+        """Start commanding from ``pose`` (the newest frame), bumplessly: hold its xy and yaw,
+        take ``z_ref_m`` as the altitude reference and run ``dob`` from here (it starts at
+        zero state). In thrust mode the altitude controller starts from the thrust the
+        autopilot commands now (it carries the payload's weight), else from the hover
+        parameter."""
         law = self.law
         law.set_dob(dob)
-        law.set_reference(
-            z_ref_m=z_ref_m,
-            x_m=pose.x_m,
-            y_m=pose.y_m,
-            yaw_deg=_yaw_deg(pose) if yaw_deg is None else yaw_deg,
+        law.set_reference(z_ref_m=z_ref_m, x_m=pose.x_m, y_m=pose.y_m, yaw_deg=_yaw_deg(pose))
+        commanded = self.vehicle.commanded_thrust() if law.mode == "thrust" else None
+        info = (
+            EngageInfo(thrust_norm=self.vehicle.hover_thrust, source="hover_param")
+            if commanded is None
+            else EngageInfo(thrust_norm=commanded, source="ATTITUDE_TARGET")
         )
-        if thrust_norm is not None:
-            info = EngageInfo(thrust_norm=float(thrust_norm), source="given")
-        else:
-            commanded = self.vehicle.commanded_thrust() if law.mode == "thrust" else None
-            info = (
-                EngageInfo(thrust_norm=self.vehicle.hover_thrust, source="hover_param")
-                if commanded is None
-                else EngageInfo(thrust_norm=commanded, source="ATTITUDE_TARGET")
-            )
         law.engage(z_m=pose.z_m, xy_m=(pose.x_m, pose.y_m), thrust_norm=info.thrust_norm)
         self._offboard_at_s = t_s + self.stream_s
         self._release = None

@@ -144,9 +144,7 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
         if not frames:
             return False
         # The drop's DOB hovers too (engage starts it at zero state).
-        sim.sequencer.engage(
-            z_ref_m=cfg.hover_alt_m, pose=frames[-1].pose, t_s=t_s, dob=cfg.dob, yaw_deg=0.0
-        )
+        sim.sequencer.engage(z_ref_m=cfg.hover_alt_m, pose=frames[-1].pose, t_s=t_s, dob=cfg.dob)
         return True
 
     def release(t_s: float, frames: list[Frame]) -> bool:
