@@ -11,7 +11,7 @@ REPO = Path(__file__).resolve().parent.parent
 
 _PROBE = (
     "import json, sys\n"
-    "import companion.daemon.service, companion.daemon.run_cli\n"
+    "import companion.daemon.service, companion.cli.run\n"
     "from companion.config import load_config\n"
     "from companion.control.law import ControlLaw\n"
     "from companion.control.design import design_for_mode\n"

@@ -118,7 +118,7 @@ def test_train_parity_shipped_weights_every_validation_mass() -> None:
 
 def test_train_cli_writes_weights_report_plot(tmp_path: Path) -> None:
     """``companion train`` on a tiny dataset directory writes weights, report, PNG, manifest."""
-    from companion.predictor import train_cli
+    from companion.cli import train as train_cli
 
     m, y = _synthetic()
     ds = tmp_path / "ds"

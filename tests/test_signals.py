@@ -99,7 +99,7 @@ def test_signals_precompute_cli_fills_cache(tmp_path: Path) -> None:
     """``companion precompute`` computes every mass once, then serves them from the cache."""
     import argparse
 
-    from companion.predictor import precompute_cli
+    from companion.cli import precompute as precompute_cli
 
     parser = argparse.ArgumentParser()
     precompute_cli.add_arguments(parser)

@@ -19,7 +19,7 @@ the MAVLink link is still open, and the log is finished last):
 9. the debug-stall hook, if ``debug.allow_stall``.
 
 systemd: ``READY=1`` once the control loop runs (:meth:`CompanionService.wait_running`, sent by
-``run_cli``), ``STOPPING=1`` on SIGTERM.
+:mod:`companion.cli.run`), ``STOPPING=1`` on SIGTERM.
 """
 
 from __future__ import annotations

@@ -148,6 +148,6 @@ class DaemonLearningSource:
 
 
 def provider_for_daemon(config: Any) -> DaemonLearningSource:
-    """Factory ``companion.daemon.run_cli.learning_source`` calls: weights and cache from the
+    """Factory ``companion.cli.run.learning_source`` calls: weights and cache from the
     config's ``[predictor]`` section."""
     return DaemonLearningSource(config)

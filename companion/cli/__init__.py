@@ -13,15 +13,15 @@ from collections.abc import Sequence
 
 # name -> (module, help). Each module defines ``add_arguments(parser)`` and ``run(args) -> int``.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "design": ("companion.control.design_cli", "design M, Q, L and print the design report"),
-    "run": ("companion.daemon.run_cli", "run the companion daemon"),
-    "payload": ("companion.daemon.payload_cli", "show or confirm the persisted payload state"),
-    "dataset": ("companion.predictor.dataset_cli", "fly or read the drop dataset"),
-    "train": ("companion.predictor.train_cli", "train the disturbance predictor (needs torch)"),
-    "precompute": ("companion.predictor.precompute_cli", "fill the learning-signal cache"),
-    "report": ("companion.daemon.report_cli", "print drop metrics and plots from an MCAP log"),
+    "design": ("companion.cli.design", "design M, Q, L and print the design report"),
+    "run": ("companion.cli.run", "run the companion daemon"),
+    "payload": ("companion.cli.payload", "show or confirm the persisted payload state"),
+    "dataset": ("companion.cli.dataset", "fly or read the drop dataset"),
+    "train": ("companion.cli.train", "train the disturbance predictor (needs torch)"),
+    "precompute": ("companion.cli.precompute", "fill the learning-signal cache"),
+    "report": ("companion.cli.report", "print drop metrics and plots from an MCAP log"),
     "bench": ("companion.daemon.bench_cli", "measure the daemon's hot path over the SITL"),
-    "experiment": ("companion.experiment.cli", "reproduce the paper's section 4 experiment"),
+    "experiment": ("companion.cli.experiment", "reproduce the paper's section 4 experiment"),
 }
 
 

@@ -39,8 +39,8 @@ def run(args: argparse.Namespace) -> int:
     """Build the dataset and print a summary."""
     import logging
 
+    from companion.cli.precompute import parse_masses
     from companion.predictor.dataset import DatasetConfig, build_dataset, labels_from_logs
-    from companion.predictor.precompute_cli import parse_masses
 
     # one "log opened" line per flight would scroll the progress bar away
     logging.getLogger("companion.flightlog.writer").setLevel(logging.WARNING)

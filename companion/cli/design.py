@@ -45,7 +45,7 @@ def _jsonable(v: Any) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     """Print the report; write JSON if asked. Returns the process exit code."""
-    from .report import build_report, format_report
+    from companion.control.report import build_report, format_report
 
     methods = tuple(args.method) if args.method else _METHODS
     rep = build_report(methods=methods)
