@@ -3,7 +3,7 @@
 Usage: ``.venv/bin/python benchmarks/bench_signal.py [--method lifted] [--repeat 50]``
 
 1. Signal time: the design (P̂, C, M, Q of the daemon's default thrust config, learning filter,
-   impulse responses) is built once, as the daemon does at start-up; then
+   impulse responses) is built once, as at the daemon's start-up; then
    ``compute_learning_signal`` (d_p → e_p → d_l → e_a) is timed for ``--repeat`` masses
    (target ≤ 50 ms), plus a cold provider ``get`` (compute + atomic, fsynced cache write) and
    a warm ``get`` from a new provider (cache read + checksum).

@@ -1,4 +1,4 @@
-"""Soak run (issue 6): the daemon in a long SITL hover with periodic mocap glitches.
+"""Soak run: the daemon in a long SITL hover with periodic mocap glitches.
 
 Usage::
 

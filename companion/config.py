@@ -193,7 +193,7 @@ class PayloadConfig(_Model):
 
 
 class FailsafeConfig(_Model):
-    """Stale mocap and lost-link behaviour (issue 6)."""
+    """Stale mocap and lost-link behaviour."""
 
     stale_mocap_timeout_s: float = Field(0.2, gt=0.0)
     stale_mocap_action: Literal["hold", "land"] = "hold"

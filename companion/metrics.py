@@ -1,4 +1,4 @@
-"""Drop metrics with the fixed definitions of issue 5 (paper section 4.2).
+"""Drop metrics with fixed definitions (paper section 4.2).
 
 The window starts at the release command and lasts ``window_s = 7.7`` s, sampled at the
 mocap rate ``rate_hz = 100`` Hz: ``N = round(window_s * rate_hz) = 770`` samples at

@@ -215,7 +215,7 @@ class Reply(BaseModel):
 
 
 class DropReport(Reply):
-    """Reply to ``drop``: the metrics of issue 5 over the 7.7 s window (metres)."""
+    """Reply to ``drop``: the drop metrics over the 7.7 s window (metres)."""
 
     mass_kg: float | None = None
     dob: str | None = None

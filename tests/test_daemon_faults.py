@@ -1,4 +1,4 @@
-"""Fault injection (issue 6): the SITL and the daemon in separate processes, faults through
+"""Fault injection: the SITL and the daemon in separate processes, faults through
 the SITL's ``sitl/<subject>/fault`` queryable, outcomes read from the SITL's side (events
 JSONL, ``sitl/<subject>/state``) and from the daemon's MCAP log.
 

@@ -1,4 +1,4 @@
-"""The daemon's import path stays light: neither torch nor scipy (RSS target, issue 5/6)."""
+"""The daemon's import path stays light: neither torch nor scipy (RSS target)."""
 
 from __future__ import annotations
 

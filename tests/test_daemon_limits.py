@@ -1,4 +1,4 @@
-"""Limits (issue 6), in-process: the DOB output magnitude and rate limits, the thrust limits
+"""Limits, in-process: the DOB output magnitude and rate limits, the thrust limits
 and the altitude controller's anti-windup fire, and the service logs each limit that fires as
 ``/event kind=limit`` (on, then off)."""
 

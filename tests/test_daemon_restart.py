@@ -1,4 +1,4 @@
-"""State across restarts and a crashed daemon (issue 6), real processes: drop, SIGKILL the
+"""State across restarts and a crashed daemon, real processes: drop, SIGKILL the
 daemon mid-hover (the SITL's offboard-loss failsafe holds the vehicle; the MCAP written so
 far stays readable), restart it on the same state directory: a second drop is refused
 ``already_released`` and the SITL shows exactly one release."""

@@ -1,4 +1,4 @@
-"""Authenticated drop API over real processes (issue 6): with ``auth.token_file`` set, a drop
+"""Authenticated drop API over real processes: with ``auth.token_file`` set, a drop
 without a token, with a wrong token, or replayed is refused and the payload stays attached
 (SITL events and state); a valid signed drop is accepted. The token never reaches the logs."""
 

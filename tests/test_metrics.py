@@ -1,4 +1,4 @@
-"""Drop metrics against hand-computed numpy references (issue 5 definitions)."""
+"""Drop metrics (companion.metrics) against hand-computed numpy references."""
 
 from __future__ import annotations
 

@@ -57,7 +57,7 @@ def _verifiable_copy(tmp_path: Path) -> Path:
 
 
 def test_systemd_unit_required_directives() -> None:
-    """The unit has every directive issue 6 asks for, with the intended values."""
+    """The unit has every hardening and supervision directive, with the intended values."""
     s = _directives("Service")
     expected = {
         "Type": "notify",

@@ -1,8 +1,8 @@
-"""The companion daemon (issue 5): config, control law, mocap input, vehicle link, service.
+"""The companion daemon: the service that composes the mocap input, the vehicle link, the
+control loop, the failsafe state machine and the mission API.
 
-Re-exports are lazy so that importing one submodule (``companion.daemon.auth`` from the
-mission client, ``companion.control.law`` from the simulation) does not load MAVSDK,
-zenoh or the rest of the daemon.
+Re-exports are lazy so that importing one submodule does not load MAVSDK, zenoh or the rest of
+the daemon.
 """
 
 from __future__ import annotations
@@ -10,27 +10,9 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-__all__ = [
-    "CompanionConfig",
-    "CompanionService",
-    "ControlLaw",
-    "ControlOutput",
-    "DobDesign",
-    "MocapInput",
-    "Setpoint",
-    "VehicleLink",
-    "design_for_mode",
-    "load_config",
-]
+__all__ = ["CompanionService", "MocapInput", "VehicleLink"]
 
 _WHERE = {
-    "CompanionConfig": "companion.config",
-    "load_config": "companion.config",
-    "ControlLaw": "companion.control.law",
-    "ControlOutput": "companion.control.law",
-    "Setpoint": "companion.control.law",
-    "DobDesign": "companion.control.design",
-    "design_for_mode": "companion.control.design",
     "MocapInput": "companion.daemon.mocap_input",
     "VehicleLink": "companion.daemon.vehicle_link",
     "CompanionService": "companion.daemon.service",

@@ -18,8 +18,8 @@ Per case, in real time:
 4. the daemon gets SIGTERM (control back to the autopilot, log finished), then the SITL.
 
 The metrics are the daemon's own reply; the trace for the figures is read back from the
-daemon's MCAP log. ``parallel`` cases run at once, each on its own ports (2 on this 2-core
-machine keeps every 100 Hz loop on time).
+daemon's MCAP log. ``parallel`` cases run at once, each on its own ports (as many as there
+are cores keeps every 100 Hz loop on time).
 
 Each case's daemon runs its case's DOB setting (``control.dob``) from offboard entry, through
 the hover and the drop, as an operator would configure it: the hybrid DOB hovers as the

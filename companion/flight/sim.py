@@ -101,7 +101,7 @@ def telemetry_record(v: SimVehicle) -> dict[str, Any]:
 class SimRecorder:
     """Keeps every message in memory (per topic) and, if a path is given, writes the MCAP
     log; as the sequencer's recorder it logs ``/setpoint`` (commanded frames), ``/dob`` and
-    ``/pose`` as the daemon does."""
+    ``/pose`` (the daemon's topics and fields)."""
 
     def __init__(self, path: Path | None = None, config_snapshot: dict[str, Any] | None = None):
         self.messages: dict[str, list[dict[str, Any]]] = {}

@@ -6,7 +6,8 @@ One call to :func:`fly_drop` does what the daemon does on a real drone, with the
 1. arm, NAV_TAKEOFF to ``hover_alt_m`` (PX4 hold), wait ``takeoff_s``;
 2. engage the :class:`~companion.control.law.ControlLaw` bumplessly at the current pose
    with the flight's DOB setting ``dob`` active (deviation variables, zero state), stream
-   setpoints for 0.3 s, switch to offboard and hover ``settle_s`` — as the daemon does: the DOB
+   setpoints for 0.3 s, switch to offboard and hover ``settle_s``, through the same flight
+   sequencer as the daemon: the DOB
    configured for the drop runs from offboard entry, so it has absorbed the hover's offset
    before the release (the hybrid DOB hovers as the standard one: d̂_l = 0 until the drop);
 3. at a sample instant, before that sample's control step, send the release (``DO_GRIPPER``, as
