@@ -51,7 +51,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
-from companion.pose import POSE_MAGIC, POSE_RECORD_SIZE_B
+from companion.wire.pose import POSE_MAGIC, POSE_RECORD_SIZE_B
 
 __all__ = [
     "FaultInjector",

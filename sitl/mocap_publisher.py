@@ -1,6 +1,6 @@
 """Mocap publisher of the real-time SITL: the vehicle's VICON-like poses on zenoh.
 
-Poses (:mod:`companion.pose` records) are published on ``vicon/<subject>/pose`` (default
+Poses (:mod:`companion.wire.pose` records) are published on ``vicon/<subject>/pose`` (default
 subject ``drone1``) as ``SimVehicle.mocap_poses()`` releases them, i.e. at the plant config's
 ``mocap_rate_hz`` with its noise and capture-to-availability latency. During a
 ``mocap_dropout`` fault nothing is published (the vehicle's poses are drawn and discarded, so
@@ -17,7 +17,7 @@ from collections.abc import Iterable
 
 import zenoh
 
-from companion.pose import Pose, encode_pose
+from companion.wire.pose import Pose, encode_pose
 from sitl.faults import FaultInjector
 
 __all__ = ["MocapPublisher", "pose_key"]

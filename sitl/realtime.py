@@ -35,7 +35,7 @@ import time
 from pathlib import Path
 from typing import IO, Any, Protocol
 
-from companion.pose import Pose
+from companion.wire.pose import Pose
 from sitl.mavlink_endpoint import MavlinkEndpoint
 from sitl.mocap_publisher import MocapPublisher
 

@@ -25,7 +25,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from companion.pose import Pose
+from companion.wire.pose import Pose
 from sitl import mav
 from sitl.ardupilot import ArduPilotAutopilot
 from sitl.autopilot import Behaviour

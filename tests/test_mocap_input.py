@@ -13,7 +13,7 @@ import pytest
 import zenoh
 
 from companion.daemon.mocap_input import MocapInput, classify
-from companion.pose import Pose, encode_pose
+from companion.wire.pose import Pose, encode_pose
 from companion.zenoh_session import open_session
 
 KEY = "vicon/testdrone/pose"

@@ -9,7 +9,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion.pose import Pose
+from companion.wire.pose import Pose
 from sitl import PlantConfig, SimVehicle
 
 ARM = [1.0, 0, 0, 0, 0, 0, 0]

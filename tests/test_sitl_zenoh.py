@@ -13,7 +13,7 @@ import zenoh
 from pymavlink import mavutil
 from sitl_process import SitlHandle, query_json, running_sitl, sitl_zenoh_session
 
-from companion.pose import MalformedPoseError, Pose, decode_pose
+from companion.wire.pose import MalformedPoseError, Pose, decode_pose
 
 mavlink = mavutil.mavlink
 
@@ -69,7 +69,7 @@ def _clear_faults(session: Any, sitl: SitlHandle) -> Iterator[None]:
 
 
 def test_sitl_zenoh_pose_rate_and_schema(poses: _PoseRecorder) -> None:
-    """Poses arrive at ~100 Hz, decode as companion.pose v1, seq increases, t_us is now."""
+    """Poses arrive at ~100 Hz, decode as companion.wire.pose v1, seq increases, t_us is now."""
     t0 = time.monotonic()
     time.sleep(2.0)
     got = poses.since(t0)

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.pose import Pose, encode_pose
+from companion.wire.pose import Pose, encode_pose
 from companion.zenoh_session import open_session
 
 __all__ = ["add_arguments", "run", "run_bench"]

@@ -1,14 +1,14 @@
 """Mocap input: zenoh subscription to ``vicon/<subject>/pose`` handed to asyncio.
 
 zenoh runs subscriber callbacks on its own threads. The callback decodes and validates the
-record there (so the event loop only ever sees ready :class:`~companion.pose.Pose` objects)
+record there (so the event loop only ever sees ready :class:`~companion.wire.pose.Pose` objects)
 and hands each good pose to the loop with ``loop.call_soon_threadsafe``, which is cheap.
 Malformed poses are counted per reason and ignored:
 
 =================  =========================================================
 reason             meaning
 =================  =========================================================
-``size``           record length is not :data:`~companion.pose.POSE_RECORD_SIZE_B`
+``size``           record length is not :data:`~companion.wire.pose.POSE_RECORD_SIZE_B`
 ``magic``          the magic is not ``b"CPOS"``
 ``version``        unsupported schema version
 ``non_finite``     NaN or infinity in a position or quaternion field
@@ -40,7 +40,7 @@ from typing import Any
 
 import zenoh
 
-from companion.pose import (
+from companion.wire.pose import (
     POSE_FLAG_VALID,
     POSE_MAGIC,
     POSE_RECORD_SIZE_B,

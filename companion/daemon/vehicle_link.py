@@ -57,8 +57,8 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from companion.config import CompanionConfig
 from companion.errors import VehicleLinkError
-from companion.pose import Pose
 from companion.tasks import cancel_and_wait
+from companion.wire.pose import Pose
 
 __all__ = ["VehicleLink", "VehicleState", "backoff_delays", "pose_to_ned"]
 

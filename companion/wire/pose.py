@@ -1,6 +1,6 @@
 """Mocap pose wire format shared by the SITL, a real VICON bridge and the daemon.
 
-Schema ``companion.pose`` version 1: a fixed 80-byte little-endian record, published on
+Schema ``companion.wire.pose`` version 1: a fixed 80-byte little-endian record, published on
 zenoh key ``vicon/<subject>/pose``.
 
 ==========  ======  ==========================================================
