@@ -31,7 +31,7 @@ import zenoh
 from pydantic import ValidationError
 
 from companion.errors import CompanionError
-from companion.zenoh_session import open_session
+from companion.wire.session import open_session
 from mission.schema import (
     API_VERSION,
     DobSetting,

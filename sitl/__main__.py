@@ -37,7 +37,7 @@ from typing import Any
 
 import zenoh
 
-from companion.zenoh_session import DEFAULT_SITL_ZENOH_ENDPOINT, open_session
+from companion.wire.session import DEFAULT_SITL_ZENOH_ENDPOINT, open_session
 from sitl.config import load_plant_config
 from sitl.faults import FaultInjector, dump_reply
 from sitl.mavlink_endpoint import MavlinkEndpoint

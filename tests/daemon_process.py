@@ -57,7 +57,7 @@ class DaemonHandle:
     def session(self) -> Any:
         """One zenoh client session connected to the daemon and the SITL (reused)."""
         if self._session is None:
-            from companion.zenoh_session import open_session
+            from companion.wire.session import open_session
 
             self._session = open_session(connect=[self.connect, self.sitl.zenoh_endpoint])
         return self._session

@@ -46,7 +46,7 @@ __all__ = [
 @contextlib.contextmanager
 def sitl_zenoh_session(handle: SitlHandle) -> Iterator[Any]:
     """A zenoh session connected to the SITL (closed on exit)."""
-    from companion.zenoh_session import open_session
+    from companion.wire.session import open_session
 
     session = open_session(connect=[handle.zenoh_endpoint])
     try:

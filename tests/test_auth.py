@@ -30,7 +30,7 @@ from companion.daemon.auth import (
     load_token,
     sign_request,
 )
-from companion.zenoh_session import session_config
+from companion.wire.session import session_config
 
 TOKEN = b"drone1-token-0123456789abcdef-XYZ"
 OTHER_TOKEN = b"drone2-token-0123456789abcdef-XYZ"

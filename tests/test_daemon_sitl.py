@@ -46,7 +46,7 @@ class Flight:
 
     def raw_query(self, cmd: str, body: dict[str, Any]) -> dict[str, Any]:
         """A request the CLI cannot send (e.g. a string mass), from a zenoh client."""
-        from companion.zenoh_session import open_session
+        from companion.wire.session import open_session
 
         s = open_session(connect=[self.connect], mode="client")
         try:

@@ -18,7 +18,7 @@ import zenoh
 
 import mission
 from companion.daemon.mission_api import MissionApiServer
-from companion.zenoh_session import open_session
+from companion.wire.session import open_session
 from mission.schema import DropRequest, ReplyCode, StatusRequest, TakeoffRequest
 
 

@@ -14,7 +14,7 @@ import zenoh
 
 from companion.daemon.mocap_input import MocapInput, classify
 from companion.wire.pose import Pose, encode_pose
-from companion.zenoh_session import open_session
+from companion.wire.session import open_session
 
 KEY = "vicon/testdrone/pose"
 

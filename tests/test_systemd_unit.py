@@ -194,7 +194,7 @@ def test_systemd_unit_memory_deny_write_execute_compatible() -> None:
         arr = (ctypes.c_int * 3)(3, 1, 2)
         libc.qsort(arr, 3, ctypes.sizeof(ctypes.c_int), cb_type(lambda a, b: 0))
         import numpy, scipy.signal, pydantic
-        from companion.zenoh_session import open_session
+        from companion.wire.session import open_session
         numpy.linalg.inv(numpy.eye(3))
         open_session(listen=["tcp/127.0.0.1:0"]).close()
         import companion.daemon.auth, companion.daemon.watchdog, companion.daemon.state_store

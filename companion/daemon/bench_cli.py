@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from companion.wire.pose import Pose, encode_pose
-from companion.zenoh_session import open_session
+from companion.wire.session import open_session
 
 __all__ = ["add_arguments", "run", "run_bench"]
 

@@ -13,7 +13,7 @@ from typing import Any
 
 from companion.control.law import Setpoint
 from companion.daemon.vehicle_link import VehicleLink
-from companion.pose import Pose
+from companion.wire.pose import Pose
 
 __all__ = ["MavsdkFlightVehicle"]
 

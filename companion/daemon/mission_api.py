@@ -108,7 +108,7 @@ def _json_safe(obj: Any) -> Any:
 class MissionApiServer:
     """Async context manager serving the mission API on ``session`` for ``vehicle``.
 
-    :param session: an open zenoh session (``companion.zenoh_session.open_session``).
+    :param session: an open zenoh session (``companion.wire.session.open_session``).
     :param vehicle: vehicle name in the keys (no ``/`` or wildcards).
     :param handler: the daemon's command implementation (:class:`MissionHandler`).
     :param authenticator: request checker, ``None``: no authentication.

@@ -55,7 +55,7 @@ from companion.daemon.watchdog import SystemdNotifier, Watchdog
 from companion.flight.sequencer import FlightSequencer
 from companion.flightlog import FlightLogWriter
 from companion.tasks import cancel_and_wait
-from companion.zenoh_session import open_session
+from companion.wire.session import open_session
 
 __all__ = ["CompanionService"]
 

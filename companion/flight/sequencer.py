@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 
 from companion.control.law import ControlLaw, ControlOutput, DobMode, Setpoint
 from companion.flight.vehicle import FlightVehicle, Frame
-from companion.pose import Pose
+from companion.wire.pose import Pose
 
 __all__ = ["EngageInfo", "FlightSequencer", "Phase", "SampleRecorder"]
 

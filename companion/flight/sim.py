@@ -18,7 +18,7 @@ from typing import Any
 from companion.control.law import ControlLaw, ControlOutput, Setpoint
 from companion.flight.sequencer import FlightSequencer, Phase
 from companion.flight.vehicle import Frame
-from companion.pose import Pose
+from companion.wire.pose import Pose
 from sitl import mav
 from sitl.vehicle import SimVehicle, quat_from_euler
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from companion.control.law import Setpoint
-from companion.pose import Pose
+from companion.wire.pose import Pose
 
 __all__ = ["FlightVehicle", "Frame"]
 

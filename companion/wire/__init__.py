@@ -4,6 +4,7 @@ The bottom layer of the project: ``sitl`` and ``mission`` import from here (and 
 :mod:`companion.errors`) only, never from the daemon. One concept per module:
 
 - :mod:`companion.wire.pose`: the versioned binary mocap record.
+- :mod:`companion.wire.session`: zenoh sessions on explicit endpoints, scouting off.
 """
 
 from companion.wire.pose import (
@@ -16,8 +17,10 @@ from companion.wire.pose import (
     decode_pose,
     encode_pose,
 )
+from companion.wire.session import DEFAULT_SITL_ZENOH_ENDPOINT, open_session, session_config
 
 __all__ = [
+    "DEFAULT_SITL_ZENOH_ENDPOINT",
     "POSE_FLAG_VALID",
     "POSE_MAGIC",
     "POSE_RECORD_SIZE_B",
@@ -26,4 +29,6 @@ __all__ = [
     "Pose",
     "decode_pose",
     "encode_pose",
+    "open_session",
+    "session_config",
 ]
