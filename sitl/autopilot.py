@@ -22,6 +22,7 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from companion.wire.frames import euler_from_quat
 from sitl import mav
 from sitl.hover_thrust import HoverThrustEstimator
 from sitl.params import ParamStore
@@ -309,10 +310,7 @@ class AutopilotCore:
             n = math.sqrt(w * w + x * x + y * y + z * z)
             if not math.isfinite(n) or n < 1e-6:
                 return False
-            w, x, y, z = w / n, x / n, y / n, z / n
-            roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-            pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-            yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+            roll, pitch, yaw = euler_from_quat(w / n, x / n, y / n, z / n)
         if not type_mask & 64:  # THROTTLE_IGNORE
             if not math.isfinite(thrust):
                 return False

@@ -56,6 +56,7 @@ from typing import Any, ClassVar, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.wire.frames import euler_from_quat
 from sitl.faults import FaultInjector
 from sitl.mavlink_link import LinkStats, MavlinkLink, Stream
 from sitl.mavlink_messages import TelemetryBuilder
@@ -436,7 +437,7 @@ class MavlinkEndpoint:
 
     def _on_odometry(self, link: MavlinkLink, msg: Any) -> None:
         self._count("odometry")
-        roll_rad, pitch_rad, yaw_rad = _euler(*(float(v) for v in msg.q))
+        roll_rad, pitch_rad, yaw_rad = euler_from_quat(*(float(v) for v in msg.q))
         self._vehicle.receive_vision_pose(
             x_ned_m=float(msg.x), y_ned_m=float(msg.y), z_ned_m=float(msg.z),
             roll_rad=roll_rad, pitch_rad=pitch_rad, yaw_rad=yaw_rad, usec=int(msg.time_usec),
@@ -481,14 +482,6 @@ def _json_float(value: float) -> float | None:
 
 def _json_floats(values: Iterable[float]) -> list[float | None]:
     return [_json_float(v) for v in values]
-
-
-def _euler(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
-    """Quaternion (w first) to ZYX Euler angles, rad; NaN in gives NaN out."""
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
 
 
 def _command_name(command: int) -> str:

@@ -25,6 +25,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from companion.wire.frames import ned_to_mocap, quat_from_euler
 from companion.wire.pose import Pose
 from sitl import mav
 from sitl.ardupilot import ArduPilotAutopilot
@@ -66,15 +67,6 @@ class VehicleState:
     battery_voltage_v: float
     vision_pose_count: int
     vision_last_time_s: float | None
-
-
-def quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """ZYX Euler (rad) → quaternion (w, x, y, z)."""
-    cr, sr = math.cos(roll * 0.5), math.sin(roll * 0.5)
-    cp, sp = math.cos(pitch * 0.5), math.sin(pitch * 0.5)
-    cy, sy = math.cos(yaw * 0.5), math.sin(yaw * 0.5)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
 
 
 class SimVehicle:
@@ -237,9 +229,10 @@ class SimVehicle:
         sd = self.config.mocap_noise_m
         g = self._mocap_rng.gauss
         nx, ny, nz = (g(0.0, sd), g(0.0, sd), g(0.0, sd)) if sd > 0 else (0.0, 0.0, 0.0)
-        qw, qx, qy, qz = quat_from_euler(p.roll_rad, -p.pitch_rad, -p.yaw_rad)
-        pose = Pose(seq=self._mocap_seq, t_us=round(t * 1e6), x_m=p.x_m + nx,
-                    y_m=-p.y_m + ny, z_m=-p.z_m + nz, qw=qw, qx=qx, qy=qy, qz=qz)
+        x, y, z, qw, qx, qy, qz = ned_to_mocap(p.x_m, p.y_m, p.z_m,
+                                               p.roll_rad, p.pitch_rad, p.yaw_rad)
+        pose = Pose(seq=self._mocap_seq, t_us=round(t * 1e6), x_m=x + nx,
+                    y_m=y + ny, z_m=z + nz, qw=qw, qx=qx, qy=qy, qz=qz)
         self._mocap_queue.append((t + self.config.mocap_latency_s, pose))
 
     def mocap_poses(self, *, epoch_offset_us: int | None = None) -> list[Pose]:

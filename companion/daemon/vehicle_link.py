@@ -58,9 +58,10 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from companion.config import CompanionConfig
 from companion.errors import VehicleLinkError
 from companion.tasks import cancel_and_wait
+from companion.wire.frames import pose_to_ned
 from companion.wire.pose import Pose
 
-__all__ = ["VehicleLink", "VehicleState", "backoff_delays", "pose_to_ned"]
+__all__ = ["VehicleLink", "VehicleState", "backoff_delays"]
 
 log = logging.getLogger(__name__)
 
@@ -109,19 +110,6 @@ def backoff_delays(
     while True:
         yield min(max_s, delay) * (1.0 + jitter * (2.0 * r.random() - 1.0))
         delay = min(max_s, delay * 2.0)
-
-
-def pose_to_ned(pose: Pose) -> tuple[float, float, float, float, float, float]:
-    """Mocap pose (x fwd, y left, z up; FLU body) → NED position (m) and FRD Euler angles (rad).
-
-    A rotation by π about x maps both frames, so x stays, y and z flip, and roll stays while
-    pitch and yaw flip sign.
-    """
-    w, x, y, z = pose.qw, pose.qx, pose.qy, pose.qz
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return pose.x_m, -pose.y_m, -pose.z_m, roll, -pitch, -yaw
 
 
 class VehicleLink:

@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 
 from companion.control.law import ControlLaw, ControlOutput, DobMode, Setpoint
 from companion.flight.vehicle import FlightVehicle, Frame
+from companion.wire.frames import pose_to_ned
 from companion.wire.pose import Pose
 
 __all__ = ["EngageInfo", "FlightSequencer", "Phase", "SampleRecorder"]
@@ -99,8 +100,6 @@ def _with_channel_offset(sp: Setpoint, offset: float) -> Setpoint:
 
 def _yaw_deg(pose: Pose) -> float:
     """NED yaw of a z-up mocap pose, degrees."""
-    from companion.daemon.vehicle_link import pose_to_ned  # MERGE: companion.wire.frames
-
     return math.degrees(pose_to_ned(pose)[5])
 
 

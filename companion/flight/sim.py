@@ -18,9 +18,10 @@ from typing import Any
 from companion.control.law import ControlLaw, ControlOutput, Setpoint
 from companion.flight.sequencer import FlightSequencer, Phase
 from companion.flight.vehicle import Frame
+from companion.wire.frames import quat_from_euler
 from companion.wire.pose import Pose
 from sitl import mav
-from sitl.vehicle import SimVehicle, quat_from_euler
+from sitl.vehicle import SimVehicle
 
 __all__ = ["SimFlight", "SimFlightVehicle", "SimRecorder", "telemetry_record"]
 

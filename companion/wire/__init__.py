@@ -3,10 +3,20 @@
 The bottom layer of the project: ``sitl`` and ``mission`` import from here (and from
 :mod:`companion.errors`) only, never from the daemon. One concept per module:
 
+- :mod:`companion.wire.frames`: quaternion ↔ Euler, mocap (z up) ↔ NED.
 - :mod:`companion.wire.pose`: the versioned binary mocap record.
 - :mod:`companion.wire.session`: zenoh sessions on explicit endpoints, scouting off.
 """
 
+from companion.wire.frames import (
+    Euler,
+    Quaternion,
+    euler_from_quat,
+    mocap_to_ned,
+    ned_to_mocap,
+    pose_to_ned,
+    quat_from_euler,
+)
 from companion.wire.pose import (
     POSE_FLAG_VALID,
     POSE_MAGIC,
@@ -25,10 +35,17 @@ __all__ = [
     "POSE_MAGIC",
     "POSE_RECORD_SIZE_B",
     "POSE_SCHEMA_VERSION",
+    "Euler",
     "MalformedPoseError",
     "Pose",
+    "Quaternion",
     "decode_pose",
     "encode_pose",
+    "euler_from_quat",
+    "mocap_to_ned",
+    "ned_to_mocap",
     "open_session",
+    "pose_to_ned",
+    "quat_from_euler",
     "session_config",
 ]
