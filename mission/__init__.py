@@ -5,9 +5,10 @@
 >>> report.accepted, report.l2_m  # doctest: +SKIP
 (True, 0.41)
 
-Wire format: :mod:`mission.schema`. CLI: ``python -m mission --help``.
+Wire format: :mod:`companion.wire.mission`. CLI: ``python -m mission --help``.
 """
 
+from companion.wire.mission import DropReport, Reply, ReplyCode, StatusReply
 from mission.client import (
     DEFAULT_CONNECT,
     DEFAULT_VEHICLE,
@@ -27,7 +28,6 @@ from mission.client import (
     takeoff,
     takeoff_sync,
 )
-from mission.schema import DropReport, Reply, ReplyCode, StatusReply
 
 __all__ = [
     "DEFAULT_CONNECT",

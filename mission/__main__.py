@@ -30,8 +30,8 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+from companion.wire.mission import ReplyCode, refusal
 from mission import client
-from mission.schema import ReplyCode, refusal
 
 EXIT_OK = 0
 EXIT_REFUSED = 1

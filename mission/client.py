@@ -31,8 +31,7 @@ import zenoh
 from pydantic import ValidationError
 
 from companion.errors import CompanionError
-from companion.wire.session import open_session
-from mission.schema import (
+from companion.wire.mission import (
     API_VERSION,
     DobSetting,
     DropReport,
@@ -40,6 +39,7 @@ from mission.schema import (
     ReplyCode,
     StatusReply,
 )
+from companion.wire.session import open_session
 
 __all__ = [
     "DEFAULT_CONNECT",

@@ -18,8 +18,8 @@ import zenoh
 
 import mission
 from companion.daemon.mission_api import MissionApiServer
+from companion.wire.mission import DropRequest, ReplyCode, StatusRequest, TakeoffRequest
 from companion.wire.session import open_session
-from mission.schema import DropRequest, ReplyCode, StatusRequest, TakeoffRequest
 
 
 def free_port() -> int:

@@ -1,7 +1,7 @@
 """Per-vehicle token, request signing and the mission API's request authenticator.
 
 Every mission request that can move the vehicle carries an ``auth`` block (body fields as in
-``mission/schema.py``)::
+``companion/wire/mission.py``)::
 
     {"v": 1, "cmd": "drop", "vehicle": "drone1", "mass_kg": 0.095, ...,
      "auth": {"ts": 1767225600.123, "nonce": "9f1c...", "mac": "<64 hex digits>"}}

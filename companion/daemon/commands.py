@@ -26,7 +26,13 @@ from companion.daemon.vehicle_link import VehicleLink
 from companion.daemon.watchdog import Watchdog
 from companion.flight.sequencer import FlightSequencer
 from companion.tasks import wait_until
-from mission.schema import DropRequest, GotoRequest, LandRequest, StatusRequest, TakeoffRequest
+from companion.wire.mission import (
+    DropRequest,
+    GotoRequest,
+    LandRequest,
+    StatusRequest,
+    TakeoffRequest,
+)
 
 __all__ = ["MissionCommands"]
 

@@ -1,12 +1,13 @@
 """Mission API server: zenoh queryables ``companion/<vehicle>/{takeoff,drop,goto,land,status}``.
 
-The wire format is :mod:`mission.schema`. Each query goes through, in order:
+The wire format is :mod:`companion.wire.mission`. Each query goes through, in order:
 
-1. size limit (``oversized``) and JSON parsing (``malformed``), :func:`mission.schema.decode_body`;
+1. size limit (``oversized``) and JSON parsing (``malformed``),
+   :func:`companion.wire.mission.decode_body`;
 2. the optional ``authenticator`` (for the commands in ``authenticate``; by default all but
    ``status``), called with the decoded body, returning a refusal code or ``None``;
 3. schema validation (``unsupported_version``, ``invalid_mass``, ``invalid_argument``,
-   ``malformed``), :func:`mission.schema.validate_request`, and a ``vehicle`` field, when
+   ``malformed``), :func:`companion.wire.mission.validate_request`, and a ``vehicle`` field, when
    present, naming this vehicle (``malformed`` otherwise);
 4. the handler's coroutine (``takeoff(req)``, ``drop(req)``, ...), whose reply dict is
    checked against the reply model before it is sent.
@@ -38,7 +39,7 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 from companion.tasks import cancel_and_wait
-from mission.schema import (
+from companion.wire.mission import (
     API_VERSION,
     MAX_REQUEST_BYTES,
     REPLY_MODELS,
@@ -71,7 +72,7 @@ class MissionHandler(Protocol):
     """What the daemon implements. Each method returns when the command has finished.
 
     The returned dict (or pydantic model) holds at least ``accepted`` and ``code`` (see
-    :mod:`mission.schema`); ``v``, ``cmd`` and ``request_id`` are filled in by the server.
+    :mod:`companion.wire.mission`); ``v``, ``cmd`` and ``request_id`` are filled in by the server.
     A handler may also define ``async def goto(self, req: GotoRequest)``.
     """
 

@@ -144,7 +144,7 @@ _EVENT = _obj(
 
 _DROP_REPORT = _obj(
     "companion.DropReport",
-    "The mission API's drop report (mission/schema.py DropReport).",
+    "The mission API's drop report (companion/wire/mission.py DropReport).",
     {
         "t_s": _T_S,
         "accepted": {"type": "boolean"},

@@ -4,6 +4,7 @@ The bottom layer of the project: ``sitl`` and ``mission`` import from here (and 
 :mod:`companion.errors`) only, never from the daemon. One concept per module:
 
 - :mod:`companion.wire.frames`: quaternion ↔ Euler, mocap (z up) ↔ NED.
+- :mod:`companion.wire.mission`: the mission API's JSON requests, replies and codes.
 - :mod:`companion.wire.pose`: the versioned binary mocap record.
 - :mod:`companion.wire.session`: zenoh sessions on explicit endpoints, scouting off.
 """
@@ -16,6 +17,28 @@ from companion.wire.frames import (
     ned_to_mocap,
     pose_to_ned,
     quat_from_euler,
+)
+from companion.wire.mission import (
+    API_VERSION,
+    COMMANDS,
+    MAX_REQUEST_BYTES,
+    REPLY_MODELS,
+    REQUEST_MODELS,
+    DobSetting,
+    DropReport,
+    DropRequest,
+    GotoRequest,
+    LandRequest,
+    Reply,
+    ReplyCode,
+    Request,
+    RequestRefusedError,
+    StatusReply,
+    StatusRequest,
+    TakeoffRequest,
+    decode_body,
+    refusal,
+    validate_request,
 )
 from companion.wire.pose import (
     POSE_FLAG_VALID,
@@ -30,15 +53,33 @@ from companion.wire.pose import (
 from companion.wire.session import DEFAULT_SITL_ZENOH_ENDPOINT, open_session, session_config
 
 __all__ = [
+    "API_VERSION",
+    "COMMANDS",
     "DEFAULT_SITL_ZENOH_ENDPOINT",
+    "MAX_REQUEST_BYTES",
     "POSE_FLAG_VALID",
     "POSE_MAGIC",
     "POSE_RECORD_SIZE_B",
     "POSE_SCHEMA_VERSION",
+    "REPLY_MODELS",
+    "REQUEST_MODELS",
+    "DobSetting",
+    "DropReport",
+    "DropRequest",
     "Euler",
+    "GotoRequest",
+    "LandRequest",
     "MalformedPoseError",
     "Pose",
     "Quaternion",
+    "Reply",
+    "ReplyCode",
+    "Request",
+    "RequestRefusedError",
+    "StatusReply",
+    "StatusRequest",
+    "TakeoffRequest",
+    "decode_body",
     "decode_pose",
     "encode_pose",
     "euler_from_quat",
@@ -47,5 +88,7 @@ __all__ = [
     "open_session",
     "pose_to_ned",
     "quat_from_euler",
+    "refusal",
     "session_config",
+    "validate_request",
 ]

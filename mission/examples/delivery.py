@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import mission
-from mission.schema import ReplyCode
+from companion.wire.mission import ReplyCode
 
 
 async def deliver(

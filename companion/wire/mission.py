@@ -38,7 +38,7 @@ True
 >>> validate_request("drop", {"v": 1, "cmd": "drop", "mass_kg": "0.095"})
 Traceback (most recent call last):
 ...
-mission.schema.RequestRefusedError: mass_kg: Input should be a valid number
+companion.wire.mission.RequestRefusedError: mass_kg: Input should be a valid number
 >>> DropReport.model_validate(refusal(ReplyCode.BUSY, "a drop is in progress")).completed
 False
 """
