@@ -30,7 +30,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from companion.wire.mission import ReplyCode, refusal
+from companion.wire.mission import ReplyCode, refuse
 from mission import client
 
 EXIT_OK = 0
@@ -129,7 +129,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     except (client.MissionError, OSError) as exc:
         code = exc.code if isinstance(exc, client.MissionError) else ReplyCode.INTERNAL
-        reply = refusal(code, str(exc), cmd=ns.cmd)
+        reply = refuse(code, str(exc), cmd=ns.cmd)
         print(json.dumps(reply) if ns.json else describe(ns.cmd, reply))
         return EXIT_NO_REPLY
     print(json.dumps(reply) if ns.json else describe(ns.cmd, reply))

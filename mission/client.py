@@ -74,7 +74,7 @@ _R = TypeVar("_R", bound=Reply)
 class MissionError(CompanionError):
     """The mission client got no usable reply; ``code`` is a client-side ReplyCode."""
 
-    def __init__(self, code: str, message: str) -> None:
+    def __init__(self, code: ReplyCode, message: str) -> None:
         super().__init__(message)
         self.code = code
 

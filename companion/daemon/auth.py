@@ -31,11 +31,11 @@ passed on a command line and never logged: hold it in a :class:`Secret`, whose `
 >>> check(signed) is None
 True
 >>> check(signed)
-'replayed'
+<ReplyCode.REPLAYED: 'replayed'>
 >>> check(sign_request({**body, "vehicle": "drone2"}, token, now_s=1000.0))
-'bad_token'
+<ReplyCode.BAD_TOKEN: 'bad_token'>
 >>> check(body)
-'unauthenticated'
+<ReplyCode.UNAUTHENTICATED: 'unauthenticated'>
 >>> Secret(token)
 Secret('<redacted>')
 """
@@ -58,6 +58,7 @@ from pathlib import Path
 from typing import Any, Final, NoReturn
 
 from companion.errors import ConfigError
+from companion.wire.mission import ReplyCode
 
 __all__ = [
     "AUTH_FIELD",
@@ -85,10 +86,10 @@ MIN_TOKEN_BYTES: Final = 16
 #: Largest token file :func:`load_token` reads, bytes.
 MAX_TOKEN_FILE_BYTES: Final = 4096
 
-REFUSAL_UNAUTHENTICATED: Final = "unauthenticated"
-REFUSAL_BAD_TOKEN: Final = "bad_token"
-REFUSAL_REPLAYED: Final = "replayed"
-REFUSAL_MALFORMED: Final = "malformed"
+REFUSAL_UNAUTHENTICATED: Final = ReplyCode.UNAUTHENTICATED
+REFUSAL_BAD_TOKEN: Final = ReplyCode.BAD_TOKEN
+REFUSAL_REPLAYED: Final = ReplyCode.REPLAYED
+REFUSAL_MALFORMED: Final = ReplyCode.MALFORMED
 
 _NONCE_MIN_CHARS: Final = 16
 _NONCE_MAX_CHARS: Final = 128
@@ -314,13 +315,13 @@ class RequestAuthenticator:
         with self._lock:
             return len(self._seen)
 
-    def __call__(self, body: Mapping[str, Any]) -> str | None:
+    def __call__(self, body: Mapping[str, Any]) -> ReplyCode | None:
         code, why = self._check(body)
         if code is not None:
             logger.warning("request refused: %s (%s)", code, why)
         return code
 
-    def _check(self, body: Mapping[str, Any]) -> tuple[str | None, str]:
+    def _check(self, body: Mapping[str, Any]) -> tuple[ReplyCode | None, str]:
         if not isinstance(body, Mapping):
             return REFUSAL_MALFORMED, "body is not a JSON object"
         auth = body.get(AUTH_FIELD)

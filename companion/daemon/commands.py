@@ -15,7 +15,7 @@ from typing import Any
 from companion.config import CompanionConfig
 from companion.daemon.busy import CommandSlot
 from companion.daemon.control_loop import ControlLoop
-from companion.daemon.drop import DropSequence, refuse
+from companion.daemon.drop import DropSequence
 from companion.daemon.failsafe import Failsafe
 from companion.daemon.hover import HoverDetector
 from companion.daemon.mocap_input import MocapInput
@@ -30,20 +30,22 @@ from companion.wire.mission import (
     DropRequest,
     GotoRequest,
     LandRequest,
+    ReplyCode,
     StatusRequest,
     TakeoffRequest,
+    refuse,
 )
 
 __all__ = ["MissionCommands"]
 
 log = logging.getLogger(__name__)
 
-_OK: dict[str, Any] = {"accepted": True, "completed": True, "code": "ok", "error": None}
+_OK: dict[str, Any] = {"accepted": True, "completed": True, "code": ReplyCode.OK, "error": None}
 
 
 def _aborted(error: str) -> dict[str, Any]:
     """Accepted, then not completed."""
-    return {**refuse("aborted", error), "accepted": True}
+    return {**refuse(ReplyCode.ABORTED, error), "accepted": True}
 
 
 class MissionCommands:
@@ -105,11 +107,11 @@ class MissionCommands:
     # ------------------------------------------------------------------ commands
     async def takeoff(self, req: TakeoffRequest) -> dict[str, Any]:
         if self.slot.busy:
-            return refuse("busy", f"{self.slot.busy} in progress")
+            return refuse(ReplyCode.BUSY, f"{self.slot.busy} in progress")
         if not self._mocap_fresh():
-            return refuse("failsafe", "no fresh mocap pose")
+            return refuse(ReplyCode.FAILSAFE, "no fresh mocap pose")
         if not self.link.link_up:
-            return refuse("failsafe", "MAVLink link down")
+            return refuse(ReplyCode.FAILSAFE, "MAVLink link down")
         h = self.config.hover
         with self.slot.hold("takeoff"):
             try:
@@ -150,9 +152,11 @@ class MissionCommands:
         the goal within ``hover.tolerance_m`` in xy and z.
         """
         if self.slot.busy:
-            return refuse("busy", f"{self.slot.busy} in progress")
+            return refuse(ReplyCode.BUSY, f"{self.slot.busy} in progress")
         if not self.sequencer.controlling or self.failsafe.reason is not None:
-            return refuse("not_offboard", "goto needs the daemon in control (take off first)")
+            return refuse(
+                ReplyCode.NOT_OFFBOARD, "goto needs the daemon in control (take off first)"
+            )
         h, law = self.config.hover, self.law
         x0, y0 = law.reference_xy_m
         z0 = law.z_ref_m
@@ -195,7 +199,7 @@ class MissionCommands:
 
     async def land(self, req: LandRequest) -> dict[str, Any]:
         if self.slot.busy:
-            return refuse("busy", f"{self.slot.busy} in progress")
+            return refuse(ReplyCode.BUSY, f"{self.slot.busy} in progress")
         with self.slot.hold("land"):
             try:
                 self.sequencer.disengage()
@@ -220,7 +224,7 @@ class MissionCommands:
         return {
             "accepted": True,
             "completed": True,
-            "code": "ok",
+            "code": ReplyCode.OK,
             "armed": st.armed,
             "flight_mode": st.flight_mode,
             "landed_state": st.landed_state,

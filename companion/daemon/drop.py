@@ -57,6 +57,7 @@ from companion.daemon.vehicle_link import VehicleLink
 from companion.errors import OutOfRangeError
 from companion.flight.sequencer import FlightSequencer
 from companion.metrics import compute_drop_metrics
+from companion.wire.mission import ReplyCode, refuse
 
 __all__ = ["METHODS", "DropSequence", "LearningSignalSource"]
 
@@ -64,14 +65,6 @@ log = logging.getLogger(__name__)
 
 METHODS = ("paper", "weighted", "lifted")
 _DOB_SETTINGS = ("none", "standard", "hybrid")
-
-
-def refuse(code: str, error: str) -> dict[str, Any]:
-    """A refusal reply of a command handler (the mission API adds version, command and id)."""
-    return {"accepted": False, "completed": False, "code": code, "error": error}
-
-
-_refuse = refuse
 
 
 class LearningSignalSource(Protocol):
@@ -118,17 +111,19 @@ class DropSequence:
         """The refusal for this request, or ``None`` if the drop may go ahead."""
         cfg = self.config
         if self.slot.busy:
-            return _refuse("busy", f"{self.slot.busy} in progress")
+            return refuse(ReplyCode.BUSY, f"{self.slot.busy} in progress")
         if isinstance(mass_kg, bool) or not isinstance(mass_kg, int | float):
-            return _refuse(
-                "invalid_mass", f"mass_kg must be a number, got {type(mass_kg).__name__}"
+            return refuse(
+                ReplyCode.INVALID_MASS, f"mass_kg must be a number, got {type(mass_kg).__name__}"
             )
         m = float(mass_kg)
         if not math.isfinite(m) or m <= 0.0:
-            return _refuse("invalid_mass", f"mass_kg must be finite and > 0, got {mass_kg!r}")
+            return refuse(
+                ReplyCode.INVALID_MASS, f"mass_kg must be finite and > 0, got {mass_kg!r}"
+            )
         if m > cfg.payload.capacity_kg:
-            return _refuse(
-                "mass_over_capacity",
+            return refuse(
+                ReplyCode.MASS_OVER_CAPACITY,
                 f"{m:g} kg exceeds the capacity {cfg.payload.capacity_kg:g} kg",
             )
         record = self.payload.record
@@ -136,39 +131,46 @@ class DropSequence:
             PayloadState.RELEASED,
             PayloadState.RELEASE_PENDING,
         ):
-            return _refuse("already_released", "the payload has already been released")
+            return refuse(ReplyCode.ALREADY_RELEASED, "the payload has already been released")
         if not record.drop_allowed:
-            return _refuse(
-                "payload_unknown",
+            return refuse(
+                ReplyCode.PAYLOAD_UNKNOWN,
                 f"no payload is confirmed attached ({record.reason or record.payload.value})",
             )
         if self.failsafe.reason is not None:
-            return _refuse("failsafe", f"failsafe active: {self.failsafe.reason}")
+            return refuse(ReplyCode.FAILSAFE, f"failsafe active: {self.failsafe.reason}")
         st = self.link.state
         if not st.armed:
-            return _refuse("not_armed", "the vehicle is not armed")
+            return refuse(ReplyCode.NOT_ARMED, "the vehicle is not armed")
         if not self.sequencer.controlling or st.flight_mode != "OFFBOARD":
-            return _refuse("not_offboard", f"not in offboard control (mode {st.flight_mode})")
+            return refuse(
+                ReplyCode.NOT_OFFBOARD, f"not in offboard control (mode {st.flight_mode})"
+            )
         if not self.hover.hovering:
-            return _refuse("not_hovering", "the vehicle is not hovering steadily within tolerance")
+            return refuse(
+                ReplyCode.NOT_HOVERING, "the vehicle is not hovering steadily within tolerance"
+            )
         if dob not in _DOB_SETTINGS:
-            return _refuse("invalid_argument", f"unknown dob {dob!r}")
+            return refuse(ReplyCode.INVALID_ARGUMENT, f"unknown dob {dob!r}")
         if method not in METHODS:
-            return _refuse("invalid_argument", f"unknown learning-filter method {method!r}")
+            return refuse(ReplyCode.INVALID_ARGUMENT, f"unknown learning-filter method {method!r}")
         if dob == "hybrid" and self.learning is None:
-            return _refuse(
-                "unsupported", "hybrid DOB needs the learning-signal provider, which is unavailable"
+            return refuse(
+                ReplyCode.UNSUPPORTED,
+                "hybrid DOB needs the learning-signal provider, which is unavailable",
             )
         return None
 
     def validate_again(self) -> dict[str, Any] | None:
         """State checks repeated after the (possibly slow) learning-signal computation."""
         if self.failsafe.reason is not None:
-            return _refuse("failsafe", f"failsafe active: {self.failsafe.reason}")
+            return refuse(ReplyCode.FAILSAFE, f"failsafe active: {self.failsafe.reason}")
         if not self.sequencer.controlling or self.link.state.flight_mode != "OFFBOARD":
-            return _refuse("not_offboard", "offboard control lost while preparing the drop")
+            return refuse(ReplyCode.NOT_OFFBOARD, "offboard control lost while preparing the drop")
         if not self.hover.hovering:
-            return _refuse("not_hovering", "the vehicle stopped hovering while preparing the drop")
+            return refuse(
+                ReplyCode.NOT_HOVERING, "the vehicle stopped hovering while preparing the drop"
+            )
         return None
 
     async def _learning_signal(
@@ -180,13 +182,15 @@ class DropSequence:
         try:
             d_l = await asyncio.get_running_loop().run_in_executor(None, get, mass_kg, method)
         except OutOfRangeError as exc:
-            return None, _refuse("invalid_mass", f"no learning signal for {mass_kg:g} kg: {exc}")
+            return None, refuse(
+                ReplyCode.INVALID_MASS, f"no learning signal for {mass_kg:g} kg: {exc}"
+            )
         except Exception as exc:
             log.exception("learning signal for %g kg (%s) failed", mass_kg, method)
-            return None, _refuse("unsupported", f"learning signal unavailable: {exc}")
+            return None, refuse(ReplyCode.UNSUPPORTED, f"learning signal unavailable: {exc}")
         arr = np.asarray(d_l, dtype=float).ravel()
         if arr.size == 0 or not np.all(np.isfinite(arr)):
-            return None, _refuse("unsupported", "learning signal is empty or not finite")
+            return None, refuse(ReplyCode.UNSUPPORTED, "learning signal is empty or not finite")
         return arr, None
 
     async def run(self, mass_kg: Any, dob: str | None, method: str | None) -> dict[str, Any]:
@@ -225,7 +229,7 @@ class DropSequence:
             )
         except (StateStoreError, ValueError) as exc:
             log.error("cannot persist release_pending (%s): release not sent", exc)
-            return _refuse("internal", f"payload state could not be persisted: {exc}")
+            return refuse(ReplyCode.INTERNAL, f"payload state could not be persisted: {exc}")
         self.control.window_done.clear()
         loop = asyncio.get_running_loop()
         fired: asyncio.Future[tuple[asyncio.Task[dict[str, Any]], float]] = loop.create_future()
@@ -260,8 +264,9 @@ class DropSequence:
                 payload.record = await asyncio.to_thread(payload.store.save, previous)
             log.error("no control sample to release at: release not sent")
             return {
-                **_refuse(
-                    "aborted", "no control sample within the mocap timeout: release not sent"
+                **refuse(
+                    ReplyCode.ABORTED,
+                    "no control sample within the mocap timeout: release not sent",
                 ),
                 "accepted": True,
             }
@@ -303,7 +308,9 @@ class DropSequence:
         }
         if not law.drop_window_done:
             report.update(
-                completed=False, code="aborted", error=f"window incomplete ({self.failsafe.reason})"
+                completed=False,
+                code=ReplyCode.ABORTED,
+                error=f"window incomplete ({self.failsafe.reason})",
             )
         else:
             w = law.drop_window()
@@ -313,7 +320,7 @@ class DropSequence:
                 )
                 report.update(
                     completed=result == 0,
-                    code="ok" if result == 0 else "aborted",
+                    code=ReplyCode.OK if result == 0 else ReplyCode.ABORTED,
                     error=None if result == 0 else f"release ack result {result}",
                     l2_m=met.l2_m,
                     max_dev_m=met.max_dev_m,
@@ -325,6 +332,6 @@ class DropSequence:
                     max_sample_gap_s=float(np.max(np.diff(w.t_s))) if w.t_s.size > 1 else None,
                 )
             except ValueError as exc:
-                report.update(completed=False, code="aborted", error=f"metrics: {exc}")
+                report.update(completed=False, code=ReplyCode.ABORTED, error=f"metrics: {exc}")
         self.recorder.report(report)
         return report

@@ -51,7 +51,7 @@ from companion.wire.mission import (
     StatusRequest,
     TakeoffRequest,
     decode_body,
-    refusal,
+    refuse,
     validate_request,
 )
 
@@ -63,7 +63,7 @@ _log = logging.getLogger(__name__)
 SERVED_COMMANDS: tuple[str, ...] = ("takeoff", "drop", "goto", "land", "status")
 
 #: ``authenticator(body) -> refusal code or None`` (see companion.daemon.auth).
-Authenticator = Callable[[dict[str, Any]], str | None]
+Authenticator = Callable[[dict[str, Any]], ReplyCode | None]
 
 ReplyLike = Mapping[str, Any] | BaseModel
 
@@ -175,7 +175,7 @@ class MissionApiServer:
         if self._inbox is not None:  # queries that arrived but were never started
             while not self._inbox.empty():
                 cmd, query = self._inbox.get_nowait()
-                self._send(cmd, query, refusal(ReplyCode.BUSY, "server shutting down", cmd=cmd))
+                self._send(cmd, query, refuse(ReplyCode.BUSY, "server shutting down", cmd=cmd))
 
     # -- zenoh threads -> loop -------------------------------------------------------------
     def _callback(self, cmd: str) -> Callable[[zenoh.Query], None]:
@@ -185,7 +185,7 @@ class MissionApiServer:
                 assert loop is not None
                 loop.call_soon_threadsafe(self._enqueue, cmd, query)
             except (RuntimeError, AssertionError):  # loop closed: answer from this thread
-                self._send(cmd, query, refusal(ReplyCode.BUSY, "server shutting down", cmd=cmd))
+                self._send(cmd, query, refuse(ReplyCode.BUSY, "server shutting down", cmd=cmd))
 
         return on_query
 
@@ -193,7 +193,7 @@ class MissionApiServer:
         inbox = self._inbox
         if inbox is None or self._task is None or inbox.qsize() >= self._max_pending:
             self._log_refusal(cmd, ReplyCode.BUSY, "too many pending requests", None)
-            self._send(cmd, query, refusal(ReplyCode.BUSY, "too many pending requests", cmd=cmd))
+            self._send(cmd, query, refuse(ReplyCode.BUSY, "too many pending requests", cmd=cmd))
             return
         inbox.put_nowait((cmd, query))
 
@@ -212,7 +212,7 @@ class MissionApiServer:
         try:
             reply = await self._handle(cmd, query)
         except asyncio.CancelledError:
-            self._send(cmd, query, refusal(ReplyCode.ABORTED, "server shutting down", cmd=cmd))
+            self._send(cmd, query, refuse(ReplyCode.ABORTED, "server shutting down", cmd=cmd))
             raise
         self._send(cmd, query, reply)
 
@@ -239,7 +239,7 @@ class MissionApiServer:
                 )
         except RequestRefusedError as exc:
             self._log_refusal(cmd, exc.code, str(exc), request_id)
-            return refusal(exc.code, str(exc), cmd=cmd, request_id=request_id)
+            return refuse(exc.code, str(exc), cmd=cmd, request_id=request_id)
         return await self._call_handler(cmd, request, request_id)
 
     async def _call_handler(
@@ -248,24 +248,27 @@ class MissionApiServer:
         method = getattr(self._handler, cmd, None)
         if method is None:
             self._log_refusal(cmd, ReplyCode.UNSUPPORTED, "not offered", request_id)
-            return refusal(
+            return refuse(
                 ReplyCode.UNSUPPORTED, f"{cmd} is not offered", cmd=cmd, request_id=request_id
             )
         try:
             result = await method(request)
             data = result.model_dump(mode="json") if isinstance(result, BaseModel) else dict(result)
             data.setdefault("v", API_VERSION)
-            data.setdefault("cmd", cmd)
-            data.setdefault("request_id", request_id)
+            # a handler's refuse() leaves these None; the server knows them
+            if data.get("cmd") is None:
+                data["cmd"] = cmd
+            if data.get("request_id") is None:
+                data["request_id"] = request_id
             reply = REPLY_MODELS[cmd].model_validate(data).model_dump(mode="json")
         except asyncio.CancelledError:
             raise
         except (ValidationError, TypeError, ValueError) as exc:
             _log.error("mission %s: handler returned an invalid reply: %s", cmd, exc)
-            return refusal(ReplyCode.INTERNAL, "invalid reply", cmd=cmd, request_id=request_id)
+            return refuse(ReplyCode.INTERNAL, "invalid reply", cmd=cmd, request_id=request_id)
         except Exception:
             _log.exception("mission %s: handler failed", cmd)
-            return refusal(ReplyCode.INTERNAL, "handler failed", cmd=cmd, request_id=request_id)
+            return refuse(ReplyCode.INTERNAL, "handler failed", cmd=cmd, request_id=request_id)
         if reply["accepted"]:
             _log.info(
                 "mission %s accepted (%s, completed=%s) request_id=%s",

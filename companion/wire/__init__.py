@@ -37,7 +37,7 @@ from companion.wire.mission import (
     StatusRequest,
     TakeoffRequest,
     decode_body,
-    refusal,
+    refuse,
     validate_request,
 )
 from companion.wire.pose import (
@@ -88,7 +88,7 @@ __all__ = [
     "open_session",
     "pose_to_ned",
     "quat_from_euler",
-    "refusal",
+    "refuse",
     "session_config",
     "validate_request",
 ]

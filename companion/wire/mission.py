@@ -39,7 +39,7 @@ True
 Traceback (most recent call last):
 ...
 companion.wire.mission.RequestRefusedError: mass_kg: Input should be a valid number
->>> DropReport.model_validate(refusal(ReplyCode.BUSY, "a drop is in progress")).completed
+>>> DropReport.model_validate(refuse(ReplyCode.BUSY, "a drop is in progress")).completed
 False
 """
 
@@ -73,7 +73,7 @@ __all__ = [
     "StatusRequest",
     "TakeoffRequest",
     "decode_body",
-    "refusal",
+    "refuse",
     "validate_request",
 ]
 
@@ -119,7 +119,12 @@ class ReplyCode(StrEnum):
 
 
 class RequestRefusedError(DropRefusedError):
-    """A request failed the server-side checks; ``code`` is a :class:`ReplyCode` value."""
+    """A request failed the server-side checks; ``code`` says which."""
+
+    code: ReplyCode
+
+    def __init__(self, code: ReplyCode, message: str) -> None:
+        super().__init__(code, message)
 
 
 _Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
@@ -264,10 +269,19 @@ _ARGUMENT_CODES = {
 }
 
 
-def refusal(
-    code: str, error: str, *, cmd: str | None = None, request_id: str | None = None
+def refuse(
+    code: ReplyCode, error: str, *, cmd: str | None = None, request_id: str | None = None
 ) -> dict[str, Any]:
-    """A refusal reply dict: ``{"accepted": false, "completed": false, "code", "error"}``."""
+    """A refusal reply: ``{"v", "cmd", "accepted": false, "completed": false, "code", "error",
+    "request_id"}``, ``code`` as its plain string.
+
+    A handler leaves ``cmd`` and ``request_id`` ``None``; the mission API server fills them in.
+    ``{**refuse(ReplyCode.ABORTED, why), "accepted": True}`` is a command that was accepted and
+    stopped before completing.
+
+    >>> refuse(ReplyCode.BUSY, "a drop is in progress", cmd="drop")["code"]
+    'busy'
+    """
     return {
         "v": API_VERSION,
         "cmd": cmd,
