@@ -11,14 +11,13 @@ string ``"NaN"``, since JSON has no NaN) reaches the daemon and is refused there
 ``invalid_mass``, so the check that protects the vehicle is the daemon's, not the client's.
 
 With ``token`` (the vehicle's secret, bytes; see :func:`read_token_file`), the request is
-signed by ``companion.daemon.auth.sign_request(body, token, vehicle=vehicle)`` before it is
+signed by ``companion.wire.signing.sign_request(body, token, vehicle=vehicle)`` before it is
 sent (HMAC-SHA256 over canonical JSON with a timestamp and a nonce, the vehicle name bound in).
 """
 
 from __future__ import annotations
 
 import asyncio
-import inspect
 import json
 import math
 import os
@@ -90,21 +89,15 @@ class MissionUnreachableError(MissionError):
 def read_token_file(path: str | os.PathLike[str]) -> bytes:
     """Read the vehicle token. Never log the result.
 
-    Uses ``companion.daemon.auth.load_token`` (which refuses files readable by others and
-    short tokens) when that module is present, else reads and strips the file.
+    Uses :func:`companion.wire.signing.load_token`, which refuses files readable by others and
+    short tokens.
 
     :raises MissionError: code ``unauthenticated``, the file is unusable.
     """
+    from companion.wire.signing import load_token  # on use, as in _sign
+
     try:
-        from companion.daemon import auth
-    except ImportError:  # pragma: no cover - auth ships with the daemon
-        auth = None  # type: ignore[assignment]
-    load_token = getattr(auth, "load_token", None)
-    try:
-        if load_token is not None:
-            token = bytes(load_token(Path(path)))
-        else:
-            token = Path(path).read_bytes().strip()
+        token = load_token(Path(path))
     except (OSError, CompanionError) as exc:
         raise MissionError(ReplyCode.UNAUTHENTICATED, str(exc)) from exc
     if not token:
@@ -127,26 +120,18 @@ def _json_compatible(value: Any) -> Any:
 
 
 def _sign(body: dict[str, Any], token: bytes, vehicle: str) -> dict[str, Any]:
+    # Signing is imported only when a token is given (an unsigned client never loads it); if
+    # it cannot be imported, a request that should be signed is refused, never sent unsigned.
     try:
-        from companion.daemon import auth
+        from companion.wire.signing import sign_request
     except ImportError as exc:
         raise MissionError(
-            ReplyCode.UNAUTHENTICATED, "a token was given but companion.daemon.auth is missing"
+            ReplyCode.UNAUTHENTICATED, "a token was given but companion.wire.signing is missing"
         ) from exc
-    sign = getattr(auth, "sign_request", None)
-    if sign is None:
-        raise MissionError(ReplyCode.UNAUTHENTICATED, "companion.daemon.auth has no sign_request()")
     try:
-        # bind the vehicle name into the MAC when the scheme supports it (auth.py's vehicle=)
-        if "vehicle" in inspect.signature(sign).parameters:
-            signed = sign(body, token, vehicle=vehicle)
-        else:
-            signed = sign(body, token)
+        return sign_request(body, token, vehicle=vehicle)
     except ValueError as exc:
         raise MissionError(ReplyCode.INTERNAL, f"request cannot be signed: {exc}") from exc
-    if not isinstance(signed, dict):
-        raise MissionError(ReplyCode.INTERNAL, "sign_request() did not return a dict")
-    return signed
 
 
 def _query_blocking(key: str, payload: bytes, connect: str, timeout_s: float) -> dict[str, Any]:

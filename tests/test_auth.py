@@ -23,6 +23,9 @@ from companion.daemon.auth import (
     REFUSAL_REPLAYED,
     REFUSAL_UNAUTHENTICATED,
     RequestAuthenticator,
+)
+from companion.wire.session import session_config
+from companion.wire.signing import (
     Secret,
     TokenFileError,
     canonical_json,
@@ -30,7 +33,6 @@ from companion.daemon.auth import (
     load_token,
     sign_request,
 )
-from companion.wire.session import session_config
 
 TOKEN = b"drone1-token-0123456789abcdef-XYZ"
 OTHER_TOKEN = b"drone2-token-0123456789abcdef-XYZ"

@@ -12,7 +12,7 @@ import pytest
 from daemon_process import DaemonHandle, running_daemon
 from sitl_process import running_sitl
 
-from companion.daemon.auth import sign_request
+from companion.wire.signing import sign_request
 
 pytestmark = pytest.mark.slow
 

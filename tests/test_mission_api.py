@@ -299,7 +299,7 @@ async def test_mission_api_shutdown_aborts_inflight() -> None:
         session.close()
 
 
-# -- authentication (companion.daemon.auth, H8's token scheme) ------------------------------
+# -- authentication (companion.wire.signing, companion.daemon.auth) ------------------------
 _TOKEN = b"0123456789abcdef0123456789abcdef"
 
 
@@ -328,7 +328,7 @@ async def test_mission_api_auth_refuses_and_accepts() -> None:
 
 async def test_mission_api_auth_replay_refused() -> None:
     """The same signed request sent twice is refused the second time (replayed)."""
-    from companion.daemon.auth import sign_request
+    from companion.wire.signing import sign_request
 
     async for d in _serve(FakeHandler(), authenticator=_authenticator()):
         body = {"v": 1, "cmd": "takeoff", "vehicle": "drone1", "alt_m": 1.0}
@@ -352,11 +352,11 @@ async def test_mission_api_other_vehicle_refused(daemon: Daemon) -> None:
 
 def test_mission_client_token_without_auth_module(monkeypatch: pytest.MonkeyPatch) -> None:
     """A token with no sign_request available is a client error, not an unsigned request."""
-    module = types.ModuleType("companion.daemon.auth")
-    monkeypatch.setitem(sys.modules, "companion.daemon.auth", module)
-    import companion.daemon
+    module = types.ModuleType("companion.wire.signing")
+    monkeypatch.setitem(sys.modules, "companion.wire.signing", module)
+    import companion.wire
 
-    monkeypatch.setattr(companion.daemon, "auth", module, raising=False)
+    monkeypatch.setattr(companion.wire, "signing", module, raising=False)
     with pytest.raises(mission.MissionError) as info:
         mission.drop_sync(0.095, token=b"t", connect=f"tcp/127.0.0.1:{free_port()}")
     assert info.value.code == ReplyCode.UNAUTHENTICATED

@@ -1,8 +1,8 @@
 """The companion daemon (issue 5): config, control law, mocap input, vehicle link, service.
 
-Re-exports are lazy so that importing one submodule (``companion.daemon.auth`` from the
-mission client, ``companion.control.law`` from the simulation) does not load MAVSDK,
-zenoh or the rest of the daemon.
+Re-exports are lazy so that importing one submodule (``companion.daemon.auth``,
+``companion.control.law`` from the simulation) does not load MAVSDK, zenoh or the rest of
+the daemon.
 """
 
 from __future__ import annotations

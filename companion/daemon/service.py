@@ -222,7 +222,8 @@ class CompanionService:
         )
         authenticator = None
         if cfg.auth.token_file is not None:
-            from companion.daemon.auth import RequestAuthenticator, load_secret
+            from companion.daemon.auth import RequestAuthenticator
+            from companion.wire.signing import load_secret
 
             authenticator = RequestAuthenticator(
                 load_secret(cfg.auth.token_file), vehicle=cfg.vehicle.name

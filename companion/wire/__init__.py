@@ -6,6 +6,7 @@ The bottom layer of the project: ``sitl`` and ``mission`` import from here (and 
 - :mod:`companion.wire.frames`: quaternion ↔ Euler, mocap (z up) ↔ NED.
 - :mod:`companion.wire.mission`: the mission API's JSON requests, replies and codes.
 - :mod:`companion.wire.pose`: the versioned binary mocap record.
+- :mod:`companion.wire.signing`: request signing (canonical JSON, HMAC, the token file).
 - :mod:`companion.wire.session`: zenoh sessions on explicit endpoints, scouting off.
 """
 
@@ -51,12 +52,25 @@ from companion.wire.pose import (
     encode_pose,
 )
 from companion.wire.session import DEFAULT_SITL_ZENOH_ENDPOINT, open_session, session_config
+from companion.wire.signing import (
+    AUTH_FIELD,
+    MIN_TOKEN_BYTES,
+    Secret,
+    TokenFileError,
+    canonical_json,
+    load_secret,
+    load_token,
+    request_mac,
+    sign_request,
+)
 
 __all__ = [
     "API_VERSION",
+    "AUTH_FIELD",
     "COMMANDS",
     "DEFAULT_SITL_ZENOH_ENDPOINT",
     "MAX_REQUEST_BYTES",
+    "MIN_TOKEN_BYTES",
     "POSE_FLAG_VALID",
     "POSE_MAGIC",
     "POSE_RECORD_SIZE_B",
@@ -76,19 +90,26 @@ __all__ = [
     "ReplyCode",
     "Request",
     "RequestRefusedError",
+    "Secret",
     "StatusReply",
     "StatusRequest",
     "TakeoffRequest",
+    "TokenFileError",
+    "canonical_json",
     "decode_body",
     "decode_pose",
     "encode_pose",
     "euler_from_quat",
+    "load_secret",
+    "load_token",
     "mocap_to_ned",
     "ned_to_mocap",
     "open_session",
     "pose_to_ned",
     "quat_from_euler",
     "refuse",
+    "request_mac",
     "session_config",
+    "sign_request",
     "validate_request",
 ]

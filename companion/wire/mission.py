@@ -16,7 +16,7 @@ JSON object. Requests::
 ``v`` (required) is the protocol version; ``vehicle`` (optional, sent by the mission client)
 must name the vehicle that serves the key, so a signed request cannot be redirected to
 another vehicle; ``request_id`` (optional, ≤ 64 chars) is echoed back; ``auth`` (optional) is
-the signature block of ``companion.daemon.auth`` (``{"ts", "nonce", "mac"}``, HMAC-SHA256 over
+the signature block of ``companion.wire.signing`` (``{"ts", "nonce", "mac"}``, HMAC-SHA256 over
 the canonical JSON of the rest of the body) and is checked by the daemon for the commands that
 move the vehicle. Unknown fields are refused. Units: ``alt_m``
 metres above the takeoff point (z up), ``x_m``/``y_m`` metres in the mocap world frame,
