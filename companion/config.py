@@ -7,7 +7,7 @@ default.
 
 >>> cfg = load_config(None)
 >>> cfg.vehicle.name, cfg.vehicle.mavlink_url, cfg.control.mode
-('drone1', 'udpin://127.0.0.1:14540', 'thrust')
+('drone1', 'udpin://127.0.0.1:14540', <ActuationMode.THRUST: 'thrust'>)
 >>> cfg.mocap_key
 'vicon/drone1/pose'
 """
@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from companion.errors import ConfigError
+from companion.wire.mission import ActuationMode, DobSetting
 
 if TYPE_CHECKING:
     from companion.control.law import LawConfig
@@ -33,7 +34,6 @@ __all__ = [
     "CompanionConfig",
     "ControlConfig",
     "DebugConfig",
-    "DobMode",
     "FailsafeConfig",
     "HoverConfig",
     "LimitsConfig",
@@ -49,8 +49,6 @@ __all__ = [
     "load_config",
 ]
 
-DobMode = Literal["none", "standard", "hybrid"]
-ActuationMode = Literal["thrust", "position"]
 
 
 class _Model(BaseModel):
@@ -84,9 +82,9 @@ class ZenohConfig(_Model):
 class ControlConfig(_Model):
     """The control loop: actuation mode, DOB setting and its design."""
 
-    mode: ActuationMode = "thrust"
+    mode: ActuationMode = ActuationMode.THRUST
     #: DOB setting used by a drop request that names none.
-    dob: DobMode = "standard"
+    dob: DobSetting = DobSetting.STANDARD
     #: Learning-filter method for the hybrid DOB's learning signal.
     #: ``lifted`` is the default: ``paper`` is problem (27) as printed, whose optimum is L = 0
     #: (the hybrid then equals the standard DOB; see ``companion design``).

@@ -14,6 +14,7 @@ from companion.control.design import (
 )
 from companion.control.law import ControlLaw
 from companion.metrics import compute_drop_metrics
+from companion.wire.mission import ActuationMode, DobSetting
 
 G = 9.80665
 DT = 0.01
@@ -52,7 +53,7 @@ def _fly(dob: str, *, drop_at_s: float = 3.0, noise_m: float = 0.0005, seed: int
         out = law.step(plant.z + rng.normal(0.0, noise_m), (0.0, 0.0), t)
         outs.append(out)
         if k == int(drop_at_s / DT):
-            law.begin_drop(None, dob, t)  # type: ignore[arg-type]
+            law.begin_drop(None, DobSetting(dob), t)
             plant.m = plant.m0
         if law.drop_window_done:
             break
@@ -225,7 +226,13 @@ def _sim_drop(dob: str, mode: str = "thrust") -> float:
     from companion.flight.sim_drop import DropFlightConfig, fly_drop
 
     f = fly_drop(
-        DropFlightConfig(mass_kg=0.095, mode=mode, dob=dob, settle_s=5.0, record_s=7.8)  # type: ignore[arg-type]
+        DropFlightConfig(
+            mass_kg=0.095,
+            mode=ActuationMode(mode),
+            dob=DobSetting(dob),
+            settle_s=5.0,
+            record_s=7.8,
+        )
     )
     assert f.messages["/telemetry"][-1]["flight_mode"] == "OFFBOARD"
     return float(f.report["l2_m"])

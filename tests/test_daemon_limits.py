@@ -12,6 +12,7 @@ import pytest
 from companion.config import load_config
 from companion.control.design import design_for_mode
 from companion.control.law import ControlLaw
+from companion.wire.mission import DobSetting
 
 
 def _law(dob: str = "none") -> ControlLaw:
@@ -21,7 +22,7 @@ def _law(dob: str = "none") -> ControlLaw:
     )
     law.set_reference(z_ref_m=1.0, x_m=0.0, y_m=0.0, yaw_deg=0.0)
     law.engage(z_m=1.0, xy_m=(0.0, 0.0))
-    law.set_dob(dob)  # type: ignore[arg-type]
+    law.set_dob(DobSetting(dob))
     return law
 
 

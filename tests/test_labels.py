@@ -9,6 +9,7 @@ import pytest
 
 from companion.flightlog.trace import DropTrace
 from companion.predictor.labels import LabelConfig, compute_label, lifted_model
+from companion.wire.mission import DobSetting
 
 # Thrust-mode P̂ as the daemon builds it (companion.control.design.builtin_thrust_design,
 # hover thrust 0.5, motor lag 30 ms, ZOH at 10 ms), copied so this test has no dependency.
@@ -120,7 +121,7 @@ def test_labels_independent_of_dob_setting() -> None:
 
     labs = []
     for dob in ("none", "standard"):
-        f = fly_drop(DropFlightConfig(mass_kg=0.145, seed=3, dob=dob))  # type: ignore[arg-type]
+        f = fly_drop(DropFlightConfig(mass_kg=0.145, seed=3, dob=DobSetting(dob)))
         assert f.design is not None
         labs.append(compute_label(f.trace(), f.design.p_hat.num, f.design.p_hat.den).d)
     assert np.linalg.norm(labs[0] - labs[1]) / np.linalg.norm(labs[1]) < 0.05

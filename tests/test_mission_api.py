@@ -187,6 +187,7 @@ async def test_mission_api_second_drop_refused(daemon: Daemon) -> None:
 
 async def test_mission_api_bad_argument_refused(daemon: Daemon) -> None:
     """An unknown dob setting and an out-of-range altitude are invalid_argument."""
+    # "magic" is not a DobSetting on purpose: the daemon must refuse what the client sends
     r = await mission.drop(0.095, dob="magic", connect=daemon.connect)  # type: ignore[arg-type]
     assert r.code == ReplyCode.INVALID_ARGUMENT
     r2 = await mission.takeoff(-1.0, connect=daemon.connect)

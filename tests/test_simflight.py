@@ -8,6 +8,7 @@ import numpy as np
 
 from companion.flight.sim_drop import DropFlightConfig, fly_drop
 from companion.flightlog import read_flight_log
+from companion.wire.mission import ActuationMode, DobSetting
 
 
 def test_simflight_writes_daemon_topics(tmp_path: Path) -> None:
@@ -67,8 +68,8 @@ def test_simflight_drop_dob_runs_through_the_hover() -> None:
     seed), no restart from zero — and d̂_l plays from the drop-command sample."""
     d_l = np.zeros(770)
     d_l[:5] = 1e-4
-    fh = fly_drop(DropFlightConfig(mass_kg=0.145, seed=2, dob="hybrid", d_l=d_l))
-    fs = fly_drop(DropFlightConfig(mass_kg=0.145, seed=2, dob="standard"))
+    fh = fly_drop(DropFlightConfig(mass_kg=0.145, seed=2, dob=DobSetting.HYBRID, d_l=d_l))
+    fs = fly_drop(DropFlightConfig(mass_kg=0.145, seed=2, dob=DobSetting.STANDARD))
     dob, std = fh.messages["/dob"], fs.messages["/dob"]
     t = np.array([m["t_s"] for m in dob])
     k0 = int(np.searchsorted(t, fh.t_drop_s - 1e-9))
@@ -87,8 +88,10 @@ def test_simflight_position_mode_dob_holds_the_reference() -> None:
     point is the setpoint, so it removes the hover's altitude offset and the drop's, instead
     of holding the altitude it was switched on at; and it beats no DOB after the release."""
     err: dict[str, tuple[float, float]] = {}
-    for dob in ("none", "standard"):
-        f = fly_drop(DropFlightConfig(mass_kg=0.145, seed=3, mode="position", dob=dob))
+    for dob in (DobSetting.NONE, DobSetting.STANDARD):
+        f = fly_drop(
+            DropFlightConfig(mass_kg=0.145, seed=3, mode=ActuationMode.POSITION, dob=dob)
+        )
         rows = f.messages["/dob"]
         t = np.array([m["t_s"] for m in rows])
         e = np.array([m["z_m"] - m["z_ref_m"] for m in rows])

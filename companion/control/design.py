@@ -31,7 +31,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 from companion.control.dob import stable_inverse
 from companion.control.lti import DiscreteTF
 from companion.errors import ConfigError, DesignError
+from companion.wire.mission import ActuationMode
 
 __all__ = [
     "DobDesign",
@@ -51,7 +52,6 @@ __all__ = [
 ]
 
 G_M_S2 = 9.80665
-Mode = Literal["thrust", "position"]
 
 # Paper eq. (34), powers of z^-1 (companion/data/eq34.json).
 _PAPER_P_HAT = ([0.0, 0.4958, -0.4827], [1.0, -1.408, 0.4215])
@@ -94,7 +94,7 @@ class TfCoeffs:
 class DobDesign:
     """P̂, M and Q of one actuation mode, sample time ``dt_s`` (s)."""
 
-    mode: Mode
+    mode: ActuationMode
     dt_s: float
     p_hat: TfCoeffs
     q: TfCoeffs
@@ -204,7 +204,7 @@ def builtin_thrust_design(
         f"Q = 1/(τs+1)³, f_c = {q_cutoff_hz:g} Hz, ZOH",
         *notes,
     ]
-    return DobDesign("thrust", dt_s, p_hat, q, m, "builtin-thrust", tuple(notes))
+    return DobDesign(ActuationMode.THRUST, dt_s, p_hat, q, m, "builtin-thrust", tuple(notes))
 
 
 def builtin_position_design(*, dt_s: float = 0.01) -> DobDesign:
@@ -214,10 +214,12 @@ def builtin_position_design(*, dt_s: float = 0.01) -> DobDesign:
     p_hat = TfCoeffs.of(*_PAPER_P_HAT)
     q = TfCoeffs.of(*_PAPER_Q)
     m, notes = inverse_with_q(p_hat, q)
-    return DobDesign("position", dt_s, p_hat, q, m, "paper-eq34", ("paper eq. (34)", *notes))
+    return DobDesign(
+        ActuationMode.POSITION, dt_s, p_hat, q, m, "paper-eq34", ("paper eq. (34)", *notes)
+    )
 
 
-def load_design_file(path: Path, mode: Mode) -> DobDesign | None:
+def load_design_file(path: Path, mode: ActuationMode) -> DobDesign | None:
     """The ``mode`` design from a JSON design file, or ``None`` if the file has none for it."""
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
@@ -243,7 +245,7 @@ def load_design_file(path: Path, mode: Mode) -> DobDesign | None:
 
 
 def design_for_mode(
-    mode: Mode,
+    mode: ActuationMode,
     *,
     hover_thrust: float,
     design_file: Path | None = None,

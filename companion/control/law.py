@@ -27,30 +27,27 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.control.baseline import AltitudeController, AltitudeGains
-from companion.control.design import G_M_S2, DobDesign, Mode
+from companion.control.design import G_M_S2, DobDesign
 from companion.control.dob import DobLimits, DobSample, HybridDOB
 from companion.control.filters import LowPassDerivative
 from companion.control.lti import DiscreteTF
+from companion.wire.mission import ActuationMode, DobSetting
 
 __all__ = [
     "ControlLaw",
     "ControlOutput",
-    "DobMode",
     "DobRecord",
     "DropWindow",
     "LawConfig",
     "Setpoint",
     "XyHoldGains",
 ]
-
-DobMode = Literal["none", "standard", "hybrid"]
-
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class XyHoldGains:
@@ -75,7 +72,7 @@ class LawConfig:
     before one is set (m); ``window_s``: the drop window recorded from the release (s).
     """
 
-    mode: Mode
+    mode: ActuationMode
     dob_limits: DobLimits
     xy: XyHoldGains = XyHoldGains()
     thrust_min: float = 0.12
@@ -91,7 +88,7 @@ class Setpoint:
     yaw); position mode uses the NED position (metres). Both carry the xy hold target."""
 
     t_s: float
-    mode: Mode
+    mode: ActuationMode
     thrust_norm: float
     roll_deg: float
     pitch_deg: float
@@ -125,8 +122,8 @@ class DobRecord:
     """The DOB internals of one sample (``/dob`` channel), DOB-channel units."""
 
     t_s: float
-    dob: DobMode
-    mode: Mode
+    dob: DobSetting
+    mode: ActuationMode
     z_m: float
     z_ref_m: float
     u_a1: float
@@ -223,7 +220,7 @@ class ControlLaw:
             raise ValueError(f"design is for {design.mode!r}, config mode is {config.mode!r}")
         self.config = config
         self.design = design
-        self.mode: Mode = config.mode
+        self.mode: ActuationMode = config.mode
         self.hover_thrust = float(hover_thrust)
         self.dt_s = design.dt_s
         self._dob = HybridDOB(
@@ -238,7 +235,7 @@ class ControlLaw:
             dt_s=self.dt_s,
         )
         self._xy = _XyHold(config.xy, config.max_tilt_deg)
-        self.dob_mode: DobMode = "none"
+        self.dob_mode: DobSetting = DobSetting.NONE
         self._z_op = 0.0
         self._u_op = 0.0
         self._last_u_a1 = 0.0
@@ -281,7 +278,7 @@ class ControlLaw:
         if self.dob_mode != "none":
             self._enable_dob(z_m)
 
-    def set_dob(self, dob: DobMode) -> None:
+    def set_dob(self, dob: DobSetting) -> None:
         """Switch the DOB setting, bumplessly.
 
         ``none`` → ``standard``/``hybrid`` starts the observer in deviation variables from a
@@ -312,7 +309,7 @@ class ControlLaw:
 
     # ---------------------------------------------------------------- drop
     def begin_drop(
-        self, d_l: Sequence[float] | NDArray[np.float64] | None, dob: DobMode, t_s: float
+        self, d_l: Sequence[float] | NDArray[np.float64] | None, dob: DobSetting, t_s: float
     ) -> None:
         """Call at the instant the release command is sent: switches the DOB setting (see
         :meth:`set_dob`: from the standard DOB running in the hover the observer state is
@@ -403,7 +400,7 @@ class ControlLaw:
                 limits.append("thrust")
             sp = Setpoint(
                 t_s=t_s,
-                mode="thrust",
+                mode=ActuationMode.THRUST,
                 thrust_norm=thrust,
                 roll_deg=math.degrees(roll),
                 pitch_deg=math.degrees(pitch),
@@ -415,7 +412,7 @@ class ControlLaw:
         else:
             sp = Setpoint(
                 t_s=t_s,
-                mode="position",
+                mode=ActuationMode.POSITION,
                 thrust_norm=math.nan,
                 roll_deg=0.0,
                 pitch_deg=0.0,

@@ -27,6 +27,7 @@ from companion.daemon.watchdog import Watchdog
 from companion.flight.sequencer import FlightSequencer
 from companion.tasks import wait_until
 from companion.wire.mission import (
+    DobSetting,
     DropRequest,
     GotoRequest,
     LandRequest,
@@ -204,7 +205,7 @@ class MissionCommands:
             try:
                 self.sequencer.disengage()
                 self.hover.reset()
-                self.law.set_dob("none")
+                self.law.set_dob(DobSetting.NONE)
                 if self.link.state.flight_mode == "OFFBOARD":
                     with contextlib.suppress(Exception):
                         await self.link.offboard.stop()

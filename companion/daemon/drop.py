@@ -44,7 +44,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.config import CompanionConfig
-from companion.control.law import ControlLaw, DobMode
+from companion.control.law import ControlLaw
 from companion.daemon.busy import CommandSlot
 from companion.daemon.control_loop import ControlLoop
 from companion.daemon.failsafe import Failsafe
@@ -57,7 +57,7 @@ from companion.daemon.vehicle_link import VehicleLink
 from companion.errors import OutOfRangeError
 from companion.flight.sequencer import FlightSequencer
 from companion.metrics import compute_drop_metrics
-from companion.wire.mission import ReplyCode, refuse
+from companion.wire.mission import DobSetting, ReplyCode, refuse
 
 __all__ = ["METHODS", "DropSequence", "LearningSignalSource"]
 
@@ -193,7 +193,9 @@ class DropSequence:
             return None, refuse(ReplyCode.UNSUPPORTED, "learning signal is empty or not finite")
         return arr, None
 
-    async def run(self, mass_kg: Any, dob: str | None, method: str | None) -> dict[str, Any]:
+    async def run(
+        self, mass_kg: Any, dob: DobSetting | None, method: str | None
+    ) -> dict[str, Any]:
         """Validate and, if accepted, execute one drop; returns the reply dict. ``dob`` /
         ``method`` ``None``: the config's ``control.dob`` / ``control.method``."""
         meth = method or self.config.control.method
@@ -211,10 +213,10 @@ class DropSequence:
                 refusal = self.validate_again()
                 if refusal is not None:
                     return refusal
-            return await self._release_and_record(m, dob, meth, d_l)  # type: ignore[arg-type]
+            return await self._release_and_record(m, dob, meth, d_l)
 
     async def _release_and_record(
-        self, mass_kg: float, dob: DobMode, method: str, d_l: NDArray[np.float64] | None
+        self, mass_kg: float, dob: DobSetting, method: str, d_l: NDArray[np.float64] | None
     ) -> dict[str, Any]:
         cfg = self.config
         law = self.law

@@ -26,6 +26,7 @@ from companion.daemon.offboard import OffboardEntry
 from companion.daemon.recording import DaemonRecorder
 from companion.daemon.vehicle_link import VehicleLink
 from companion.flight.sequencer import FlightSequencer
+from companion.wire.mission import DobSetting
 
 __all__ = ["Failsafe"]
 
@@ -72,7 +73,7 @@ class Failsafe:
         """Stop commanding now and hand control back to the autopilot (in :meth:`run`)."""
         self.reason = reason
         self._stop_commanding()
-        self.law.set_dob("none")
+        self.law.set_dob(DobSetting.NONE)
         age = self.mocap.age_s()
         fs = self.config.failsafe
         action = fs.stale_mocap_action if reason == "stale_mocap" else "hold"

@@ -70,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the experiment; print the step times and the table."""
     from companion.experiment.identify import ExcitationConfig
     from companion.experiment.pipeline import ExperimentConfig, run_experiment
+    from companion.wire.mission import ActuationMode
 
     if args.trials and args.stack != "sim":
         print("--trials needs --stack sim", file=sys.stderr)
@@ -81,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
         json_path=args.json,
         masses=args.masses,
         plant_path=args.plant,
-        mode=args.mode,
+        mode=ActuationMode(args.mode),
         autopilot=args.autopilot,
         seed=args.seed,
         stack=args.stack,

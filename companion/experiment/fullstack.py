@@ -140,7 +140,7 @@ async def _mission(case: Case, connect: str, opts: FullStackOptions) -> dict[str
         raise FullStackError(f"takeoff refused: {r.code} {r.error}")
     rep = await client.drop(
         case.mass_kg,
-        dob=case.dob,  # type: ignore[arg-type]
+        dob=case.dob,
         method=case.method,
         connect=connect,
         timeout_s=opts.timeout_s,

@@ -50,6 +50,7 @@ from companion.control.rls import ArxModel, fit_arx, vaf
 from companion.flight.sequencer import Phase
 from companion.flight.sim import SimFlight
 from companion.flight.vehicle import Frame
+from companion.wire.mission import ActuationMode, DobSetting
 from sitl.config import PlantConfig
 from sitl.vehicle import SimVehicle
 
@@ -67,7 +68,6 @@ __all__ = [
 
 _LOG = logging.getLogger(__name__)
 FloatArray = npt.NDArray[np.float64]
-Mode = Literal["thrust", "position"]
 
 #: Candidate ARX orders (na, nb, nk).
 DEFAULT_ORDERS: tuple[tuple[int, int, int], ...] = (
@@ -107,7 +107,7 @@ class ExcitationConfig:
 class ExcitationRecord:
     """Per-sample record of the excitation: applied u, measured z (m), excitation r, u_a1."""
 
-    mode: Mode
+    mode: ActuationMode
     dt_s: float
     hover_thrust: float
     u: FloatArray
@@ -135,7 +135,7 @@ class ExcitationRecord:
         if mode not in ("thrust", "position"):
             raise ValueError(f"bad mode {mode!r} in excitation record")
         return cls(
-            mode="thrust" if mode == "thrust" else "position",
+            mode=ActuationMode.THRUST if mode == "thrust" else ActuationMode.POSITION,
             dt_s=float(data["dt_s"]),
             hover_thrust=float(data["hover_thrust"]),
             u=np.asarray(data["u"], dtype=float),
@@ -153,7 +153,7 @@ class Identification:
     order: tuple[int, int, int]
     holdout_vaf: dict[str, float]
     vaf_percent: float
-    mode: Mode
+    mode: ActuationMode
     dt_s: float
     notes: list[str] = field(default_factory=list)
 
@@ -170,7 +170,7 @@ class Identification:
         }
 
 
-def excitation_signal(cfg: ExcitationConfig, mode: Mode, dt_s: float) -> FloatArray:
+def excitation_signal(cfg: ExcitationConfig, mode: ActuationMode, dt_s: float) -> FloatArray:
     """The excitation r(k), DOB-channel units, ``round(duration_s/dt_s)`` samples."""
     n = round(cfg.duration_s / dt_s)
     amp = cfg.amplitude if cfg.amplitude is not None else (0.03 if mode == "thrust" else 0.05)
@@ -193,7 +193,7 @@ def excitation_signal(cfg: ExcitationConfig, mode: Mode, dt_s: float) -> FloatAr
 def fly_excitation(
     plant: PlantConfig,
     *,
-    mode: Mode = "thrust",
+    mode: ActuationMode = ActuationMode.THRUST,
     companion: CompanionConfig | None = None,
     config: ExcitationConfig | None = None,
 ) -> ExcitationRecord:
@@ -203,7 +203,7 @@ def fly_excitation(
     wall0 = time.monotonic()
     comp = companion or CompanionConfig()
     comp = comp.model_copy(
-        update={"control": comp.control.model_copy(update={"mode": mode, "dob": "none"})}
+        update={"control": comp.control.model_copy(update={"mode": mode, "dob": DobSetting.NONE})}
     )
     v = SimVehicle(plant, autopilot="px4")
     hover = float(v.params.get("MPC_THR_HOVER"))
@@ -220,7 +220,7 @@ def fly_excitation(
             z_ref_m=cfg.hover_alt_m,
             pose=frames[-1].pose,
             t_s=t_s,
-            dob="none",
+            dob=DobSetting.NONE,
             yaw_deg=0.0,
             thrust_norm=hover,
         )
@@ -265,7 +265,7 @@ def fly_excitation(
 
 
 def baseline_lti(
-    mode: Mode, hover_thrust: float, dt_s: float, companion: CompanionConfig | None = None
+    mode: ActuationMode, hover_thrust: float, dt_s: float, companion: CompanionConfig | None = None
 ) -> DiscreteTF | None:
     """C of the design: the daemon's altitude controller (thrust) or ``None`` (position)."""
     if mode == "position":
@@ -278,7 +278,7 @@ def baseline_lti(
 
 
 def design_q(
-    mode: Mode, hover_thrust: float, dt_s: float, companion: CompanionConfig | None = None
+    mode: ActuationMode, hover_thrust: float, dt_s: float, companion: CompanionConfig | None = None
 ) -> TfCoeffs:
     """The DOB's Q for a P̂ identified in ``mode``: 1/(τs+1)³ at the config's
     ``control.thrust_q_cutoff_hz`` / ``control.position_q_cutoff_hz`` (the paper's first-order

@@ -32,6 +32,7 @@ from tqdm import tqdm
 
 from companion.control.design import DobDesign
 from companion.experiment.simstack import Case, fly_cases_sim
+from companion.wire.mission import DobSetting
 from sitl.config import PlantConfig
 
 __all__ = ["BOUNDS", "draw_plant", "run_trials"]
@@ -91,7 +92,11 @@ def run_trials(
         cases = [
             c
             for m in masses
-            for c in (Case(m, "none"), Case(m, "standard"), Case(m, "hybrid", method))
+            for c in (
+                Case(m, DobSetting.NONE),
+                Case(m, DobSetting.STANDARD),
+                Case(m, DobSetting.HYBRID, method),
+            )
         ]
         res = fly_cases_sim(
             cases,
@@ -113,7 +118,7 @@ def run_trials(
                     "plant": draw,
                     **{
                         f"{d}_{met}": getattr(got[d], met)
-                        for d in ("none", "standard", "hybrid")
+                        for d in DobSetting
                         for met in ("l2_m", "max_dev_m", "ss_err_m")
                     },
                 }

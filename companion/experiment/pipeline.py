@@ -46,6 +46,7 @@ from companion.experiment.steps import (
     train_step,
 )
 from companion.experiment.table import COMPARE_NOTE, markdown_table, ratios, text_table
+from companion.wire.mission import ActuationMode
 from sitl.config import PlantConfig, load_plant_config
 
 __all__ = ["SCHEMA_VERSION", "ExperimentConfig", "case_seeds", "run_experiment"]
@@ -64,7 +65,7 @@ class ExperimentConfig:
     json_path: Path | None = None
     masses: list[float] = field(default_factory=lambda: [0.095, 0.145])
     plant_path: Path | None = None
-    mode: Literal["thrust", "position"] = "thrust"
+    mode: ActuationMode = ActuationMode.THRUST
     autopilot: Literal["px4", "ardupilot"] = "px4"
     seed: int = 0
     stack: Literal["full", "sim"] = "full"

@@ -20,6 +20,7 @@ import numpy.typing as npt
 from tqdm import tqdm
 
 from companion.control.design import DobDesign
+from companion.wire.mission import DobSetting
 from sitl.config import PlantConfig
 
 __all__ = ["Case", "CaseResult", "case_trace", "fly_cases_sim", "make_cases"]
@@ -33,7 +34,7 @@ class Case:
     """One drop of step 6: payload mass (kg), DOB setting and (hybrid only) method."""
 
     mass_kg: float
-    dob: str
+    dob: DobSetting
     method: str | None = None
 
     @property
@@ -77,8 +78,8 @@ def make_cases(masses: list[float], methods: list[str]) -> list[Case]:
     """none, standard and hybrid-per-method for every mass."""
     out: list[Case] = []
     for m in masses:
-        out += [Case(m, "none"), Case(m, "standard")]
-        out += [Case(m, "hybrid", meth) for meth in methods]
+        out += [Case(m, DobSetting.NONE), Case(m, DobSetting.STANDARD)]
+        out += [Case(m, DobSetting.HYBRID, meth) for meth in methods]
     return out
 
 

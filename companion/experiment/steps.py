@@ -42,7 +42,8 @@ from companion.control.dob import stable_inverse
 from companion.control.learning import LearningDesign
 from companion.control.lti import DiscreteSS, DiscreteTF
 from companion.experiment.artefacts import file_sha256
-from companion.experiment.identify import Mode, baseline_lti, design_q
+from companion.experiment.identify import baseline_lti, design_q
+from companion.wire.mission import ActuationMode, DobSetting
 from sitl.config import PlantConfig
 
 __all__ = [
@@ -91,7 +92,7 @@ def _json_safe(value: Any) -> Any:
 def design_step(
     p_hat: TfCoeffs,
     *,
-    mode: Mode,
+    mode: ActuationMode,
     hover_thrust: float,
     methods: list[str],
     companion: CompanionConfig,
@@ -150,7 +151,7 @@ def design_step(
     return summary
 
 
-def load_design(path: Path, mode: Mode) -> DobDesign:
+def load_design(path: Path, mode: ActuationMode) -> DobDesign:
     """The design written by :func:`design_step`."""
     from companion.control.design import load_design_file
 
@@ -217,8 +218,8 @@ def _fly_dataset_drop(
     cfg = DropFlightConfig(
         mass_kg=mass,
         seed=seed,
-        mode=mode,  # type: ignore[arg-type]
-        dob="standard",
+        mode=ActuationMode(mode),
+        dob=DobSetting.STANDARD,
         plant=plant,
         design=design,
         record_s=8.2,

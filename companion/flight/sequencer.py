@@ -34,9 +34,10 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.control.law import ControlLaw, ControlOutput, DobMode, Setpoint
+from companion.control.law import ControlLaw, ControlOutput, Setpoint
 from companion.flight.vehicle import FlightVehicle, Frame
 from companion.wire.frames import pose_to_ned
+from companion.wire.mission import DobSetting
 from companion.wire.pose import Pose
 
 __all__ = ["EngageInfo", "FlightSequencer", "Phase", "SampleRecorder"]
@@ -86,7 +87,7 @@ class _Injection:
 @dataclass(slots=True)
 class _PendingRelease:
     d_l: NDArray[np.float64] | None
-    dob: DobMode
+    dob: DobSetting
     on_release: Callable[[float], None] | None
 
 
@@ -155,7 +156,7 @@ class FlightSequencer:
         z_ref_m: float,
         pose: Pose,
         t_s: float,
-        dob: DobMode,
+        dob: DobSetting,
         yaw_deg: float | None = None,
         thrust_norm: float | None = None,
     ) -> EngageInfo:
@@ -191,7 +192,7 @@ class FlightSequencer:
         self,
         *,
         d_l: NDArray[np.float64] | None,
-        dob: DobMode,
+        dob: DobSetting,
         on_release: Callable[[float], None] | None = None,
     ) -> None:
         """Release at the next commanded frame, before its control step, with ``dob`` for the

@@ -34,12 +34,12 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from companion.config import CompanionConfig, DobMode
+from companion.config import CompanionConfig
 from companion.control.design import DobDesign, design_for_mode
 from companion.control.law import ControlLaw
 from companion.flight.sequencer import Phase
@@ -47,6 +47,7 @@ from companion.flight.sim import SimFlight, SimRecorder
 from companion.flight.vehicle import Frame
 from companion.flightlog.trace import DropTrace, trace_from_messages
 from companion.metrics import compute_drop_metrics
+from companion.wire.mission import ActuationMode, DobSetting
 from sitl.config import PlantConfig
 from sitl.vehicle import SimVehicle
 
@@ -69,8 +70,8 @@ class DropFlightConfig:
 
     mass_kg: float
     seed: int = 0
-    mode: Literal["thrust", "position"] = "thrust"
-    dob: DobMode = "standard"
+    mode: ActuationMode = ActuationMode.THRUST
+    dob: DobSetting = DobSetting.STANDARD
     hover_alt_m: float = 1.0
     takeoff_s: float = 6.0
     settle_s: float = 12.0

@@ -37,6 +37,7 @@ from tqdm import tqdm
 
 from companion.flightlog.trace import trace_from_log
 from companion.predictor.labels import LabelConfig, compute_label
+from companion.wire.mission import ActuationMode, DobSetting
 
 __all__ = [
     "Dataset",
@@ -63,8 +64,8 @@ class DatasetConfig:
     mass_min_kg: float = 0.02
     mass_max_kg: float = 0.19
     masses_kg: tuple[float, ...] | None = None
-    mode: str = "thrust"
-    dob: str = "standard"
+    mode: ActuationMode = ActuationMode.THRUST
+    dob: DobSetting = DobSetting.STANDARD
     seed: int = 0
     plant_path: Path | None = None
     workers: int = 2
@@ -142,8 +143,8 @@ def _fly_one(job: tuple[int, float, int, DatasetConfig, str]) -> dict[str, Any]:
     fcfg = DropFlightConfig(
         mass_kg=float(mass),
         seed=seed,
-        mode=cfg.mode,  # type: ignore[arg-type]
-        dob=cfg.dob,  # type: ignore[arg-type]
+        mode=cfg.mode,
+        dob=cfg.dob,
         plant=plant,
         record_s=cfg.label.window_s + cfg.label.margin_s + 0.2,
     )

@@ -41,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
 
     from companion.predictor.dataset import DatasetConfig, build_dataset, labels_from_logs
     from companion.predictor.precompute_cli import parse_masses
+    from companion.wire.mission import ActuationMode, DobSetting
 
     # one "log opened" line per flight would scroll the progress bar away
     logging.getLogger("companion.flightlog.writer").setLevel(logging.WARNING)
@@ -53,8 +54,8 @@ def run(args: argparse.Namespace) -> int:
             mass_min_kg=args.mass_min,
             mass_max_kg=args.mass_max,
             masses_kg=None if args.masses is None else tuple(parse_masses(args.masses)),
-            mode=args.mode,
-            dob=args.dob,
+            mode=ActuationMode(args.mode),
+            dob=DobSetting(args.dob),
             seed=args.seed,
             plant_path=args.plant,
             workers=args.workers,

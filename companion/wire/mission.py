@@ -60,6 +60,7 @@ __all__ = [
     "MAX_REQUEST_BYTES",
     "REPLY_MODELS",
     "REQUEST_MODELS",
+    "ActuationMode",
     "DobSetting",
     "DropReport",
     "DropRequest",
@@ -82,7 +83,24 @@ API_VERSION = 1
 #: Largest accepted request payload, bytes.
 MAX_REQUEST_BYTES = 4096
 
-DobSetting = Literal["none", "standard", "hybrid"]
+
+
+class ActuationMode(StrEnum):
+    """How the daemon commands altitude: ``thrust`` (attitude and collective thrust
+    setpoints, the DOB acts on thrust) or ``position`` (NED position setpoints, the DOB acts on
+    the altitude reference)."""
+
+    THRUST = "thrust"
+    POSITION = "position"
+
+
+class DobSetting(StrEnum):
+    """The disturbance observer during a drop: none, the standard DOB, or the hybrid DOB
+    (standard plus the learning signal d̂_l)."""
+
+    NONE = "none"
+    STANDARD = "standard"
+    HYBRID = "hybrid"
 
 
 class ReplyCode(StrEnum):

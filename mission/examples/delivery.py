@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import mission
-from companion.wire.mission import ReplyCode
+from companion.wire.mission import DobSetting, ReplyCode
 
 
 async def deliver(
@@ -28,7 +28,7 @@ async def deliver(
     x_m: float | None,
     y_m: float | None,
     mass_kg: float,
-    dob: str,
+    dob: DobSetting,
     hover_s: float,
     common: dict[str, Any],
 ) -> bool:
@@ -49,7 +49,7 @@ async def deliver(
                 print(f"at ({x_m}, {y_m}) m")
         print(f"hovering {hover_s} s")
         await asyncio.sleep(hover_s)
-        report = await mission.drop(mass_kg, dob=dob, **common)  # type: ignore[arg-type]
+        report = await mission.drop(mass_kg, dob=dob, **common)
         if report.ok:
             print(
                 f"dropped {report.mass_kg} kg (dob {report.dob}): l2 {report.l2_m} m, "
@@ -86,7 +86,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 x_m=args.x_m,
                 y_m=args.y_m,
                 mass_kg=args.mass_kg,
-                dob=args.dob,
+                dob=DobSetting(args.dob),
                 hover_s=args.hover_s,
                 common=common,
             )
