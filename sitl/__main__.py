@@ -106,7 +106,7 @@ class _Services:
 
     def close(self) -> None:
         for queryable in self._queryables:
-            queryable.undeclare()  # type: ignore[no-untyped-call]
+            queryable.undeclare()  # type: ignore[no-untyped-call]  # zenoh stub
 
 
 def _safe_json(payload: bytes | None) -> Any:
@@ -186,7 +186,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         services.close()
         mocap.close()
         endpoint.close()
-        session.close()  # type: ignore[no-untyped-call]
+        session.close()  # type: ignore[no-untyped-call]  # zenoh stub
         events.close()
     return 0
 

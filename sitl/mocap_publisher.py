@@ -74,4 +74,4 @@ class MocapPublisher:
 
     def close(self) -> None:
         """Undeclare the publisher."""
-        self._publisher.undeclare()  # type: ignore[no-untyped-call]
+        self._publisher.undeclare()  # type: ignore[no-untyped-call]  # zenoh stub

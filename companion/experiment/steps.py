@@ -128,7 +128,7 @@ def design_step(
                 ("D", ld.filter.D),
             ):
                 filters[f"{method}_{name}"] = np.asarray(mat, dtype=float)
-    np.savez(out_dir / "learning_filters.npz", **filters)  # type: ignore[arg-type]
+    np.savez(out_dir / "learning_filters.npz", **filters)  # type: ignore[arg-type]  # **kw may fill allow_pickle
     summary: dict[str, Any] = {
         "mode": mode,
         "sample_time_s": dt,
@@ -193,7 +193,7 @@ def signal_design(
                     design.dt_s,
                 )
                 sd._learning = LearningDesign(
-                    method=method,  # type: ignore[arg-type]
+                    method=method,  # type: ignore[arg-type]  # str: a name the npz file holds
                     dt_s=design.dt_s,
                     gamma=float("nan"),
                     hinf_norm_T=None,
@@ -419,5 +419,5 @@ def signals_step(
                 "d_l_peak": float(np.max(np.abs(sig.d_l))),
             }
     out_dir.mkdir(parents=True, exist_ok=True)
-    np.savez(out_dir / "signals.npz", **arrays)  # type: ignore[arg-type]
+    np.savez(out_dir / "signals.npz", **arrays)  # type: ignore[arg-type]  # **kw may fill allow_pickle
     return summary

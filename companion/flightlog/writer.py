@@ -140,7 +140,7 @@ class _McapFile:
 
     def finish(self) -> None:
         try:
-            self._writer.finish()  # type: ignore[no-untyped-call]
+            self._writer.finish()  # type: ignore[no-untyped-call]  # mcap has no annotation
             self._stream.flush()
             if self._fsync:
                 os.fsync(self._stream.fileno())

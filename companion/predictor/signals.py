@@ -143,7 +143,7 @@ class SignalDesign:
                 kwargs.setdefault("norms", False)
             try:
                 self._learning = design_learning_filter(
-                    self.method,  # type: ignore[arg-type]
+                    self.method,  # type: ignore[arg-type]  # str; unknown names raise there
                     self.F,
                     dt_s=self.dt_s,
                     **kwargs,

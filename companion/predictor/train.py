@@ -158,7 +158,7 @@ def _train(
         opt.zero_grad()
         out = model(x[tr])
         loss = torch.mean((out - y[tr]) ** 2)
-        loss.backward()  # type: ignore[no-untyped-call]
+        loss.backward()  # type: ignore[no-untyped-call]  # torch leaves it unannotated
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip_norm)
         opt.step()
         with torch.no_grad():
