@@ -42,7 +42,7 @@ from typing import Any
 
 import zenoh
 
-from companion.zenoh_session import DEFAULT_SITL_ZENOH_ENDPOINT, open_session
+from companion.wire.session import DEFAULT_SITL_ZENOH_ENDPOINT, open_session
 from sitl.config import load_plant_config
 from sitl.faults import FaultInjector, dump_reply
 from sitl.mavlink_endpoint import MavlinkEndpoint
@@ -114,7 +114,7 @@ class _Services:
 
     def close(self) -> None:
         for queryable in self._queryables:
-            queryable.undeclare()  # type: ignore[no-untyped-call]
+            queryable.undeclare()  # type: ignore[no-untyped-call]  # zenoh stub
 
 
 def _safe_json(payload: bytes | None) -> Any:
@@ -199,7 +199,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         services.close()
         mocap.close()
         endpoint.close()
-        session.close()  # type: ignore[no-untyped-call]
+        session.close()  # type: ignore[no-untyped-call]  # zenoh stub
         events.close()
     return 0
 

@@ -16,7 +16,7 @@ from sitl_process import SitlHandle, running_sitl, sitl_zenoh_session
 from companion.config import CompanionConfig
 from companion.daemon import preflight
 from companion.daemon.vehicle_link import VehicleLink
-from companion.pose import Pose, decode_pose
+from companion.wire.pose import Pose, decode_pose
 
 
 def _config(sitl: SitlHandle, **sections: dict[str, Any]) -> CompanionConfig:

@@ -26,7 +26,7 @@ from sitl_process import free_udp_port
 
 from companion.config import CompanionConfig
 from companion.daemon.vehicle_link import VehicleLink, pose_covariance
-from companion.pose import Pose
+from companion.wire.pose import Pose
 
 _PARAMS: dict[str, tuple[float, int]] = {
     "MPC_THR_HOVER": (0.45, mavlink.MAV_PARAM_TYPE_REAL32),

@@ -16,7 +16,7 @@ from companion.config import CompanionConfig
 from companion.daemon import preflight
 from companion.daemon.busy import CommandSlot
 from companion.daemon.control_loop import ControlLoop
-from companion.daemon.drop import DropSequence, refuse
+from companion.daemon.drop import DropSequence
 from companion.daemon.failsafe import Failsafe
 from companion.daemon.hover import HoverDetector
 from companion.daemon.mocap_input import MocapInput
@@ -27,18 +27,27 @@ from companion.daemon.vehicle_link import VehicleLink
 from companion.daemon.watchdog import Watchdog
 from companion.flight.sequencer import FlightSequencer
 from companion.tasks import wait_until
-from mission.schema import DropRequest, GotoRequest, LandRequest, StatusRequest, TakeoffRequest
+from companion.wire.mission import (
+    DobSetting,
+    DropRequest,
+    GotoRequest,
+    LandRequest,
+    ReplyCode,
+    StatusRequest,
+    TakeoffRequest,
+    refuse,
+)
 
 __all__ = ["MissionCommands"]
 
 log = logging.getLogger(__name__)
 
-_OK: dict[str, Any] = {"accepted": True, "completed": True, "code": "ok", "error": None}
+_OK: dict[str, Any] = {"accepted": True, "completed": True, "code": ReplyCode.OK, "error": None}
 
 
 def _aborted(error: str) -> dict[str, Any]:
     """Accepted, then not completed."""
-    return {**refuse("aborted", error), "accepted": True}
+    return {**refuse(ReplyCode.ABORTED, error), "accepted": True}
 
 
 class MissionCommands:
@@ -103,14 +112,15 @@ class MissionCommands:
     # ------------------------------------------------------------------ commands
     async def takeoff(self, req: TakeoffRequest) -> dict[str, Any]:
         if self.slot.busy:
-            return refuse("busy", f"{self.slot.busy} in progress")
+            return refuse(ReplyCode.BUSY, f"{self.slot.busy} in progress")
         if not self._mocap_fresh():
-            return refuse("failsafe", "no fresh mocap pose")
+            return refuse(ReplyCode.FAILSAFE, "no fresh mocap pose")
         if not self.link.link_up:
-            return refuse("failsafe", "MAVLink link down")
+            return refuse(ReplyCode.FAILSAFE, "MAVLink link down")
         if preflight.has_errors(self.preflight_findings):
             return refuse(
-                "preflight", preflight.format_findings(preflight.errors(self.preflight_findings))
+                ReplyCode.PREFLIGHT,
+                preflight.format_findings(preflight.errors(self.preflight_findings)),
             )
         h = self.config.hover
         with self.slot.hold("takeoff"):
@@ -154,9 +164,11 @@ class MissionCommands:
         the goal within ``hover.tolerance_m`` in xy and z.
         """
         if self.slot.busy:
-            return refuse("busy", f"{self.slot.busy} in progress")
+            return refuse(ReplyCode.BUSY, f"{self.slot.busy} in progress")
         if not self.sequencer.controlling or self.failsafe.reason is not None:
-            return refuse("not_offboard", "goto needs the daemon in control (take off first)")
+            return refuse(
+                ReplyCode.NOT_OFFBOARD, "goto needs the daemon in control (take off first)"
+            )
         h, law = self.config.hover, self.law
         x0, y0 = law.reference_xy_m
         z0 = law.z_ref_m
@@ -199,12 +211,12 @@ class MissionCommands:
 
     async def land(self, req: LandRequest) -> dict[str, Any]:
         if self.slot.busy:
-            return refuse("busy", f"{self.slot.busy} in progress")
+            return refuse(ReplyCode.BUSY, f"{self.slot.busy} in progress")
         with self.slot.hold("land"):
             try:
                 self.sequencer.disengage()
                 self.hover.reset()
-                self.law.set_dob("none")
+                self.law.set_dob(DobSetting.NONE)
                 if self.link.state.flight_mode == "OFFBOARD":
                     with contextlib.suppress(Exception):
                         await self.link.offboard.stop()
@@ -224,7 +236,7 @@ class MissionCommands:
         return {
             "accepted": True,
             "completed": True,
-            "code": "ok",
+            "code": ReplyCode.OK,
             "armed": st.armed,
             "flight_mode": st.flight_mode,
             "landed_state": st.landed_state,

@@ -1,12 +1,13 @@
 """Mission API server: zenoh queryables ``companion/<vehicle>/{takeoff,drop,goto,land,status}``.
 
-The wire format is :mod:`mission.schema`. Each query goes through, in order:
+The wire format is :mod:`companion.wire.mission`. Each query goes through, in order:
 
-1. size limit (``oversized``) and JSON parsing (``malformed``), :func:`mission.schema.decode_body`;
+1. size limit (``oversized``) and JSON parsing (``malformed``),
+   :func:`companion.wire.mission.decode_body`;
 2. the optional ``authenticator`` (for the commands in ``authenticate``; by default all but
    ``status``), called with the decoded body, returning a refusal code or ``None``;
 3. schema validation (``unsupported_version``, ``invalid_mass``, ``invalid_argument``,
-   ``malformed``), :func:`mission.schema.validate_request`, and a ``vehicle`` field, when
+   ``malformed``), :func:`companion.wire.mission.validate_request`, and a ``vehicle`` field, when
    present, naming this vehicle (``malformed`` otherwise);
 4. the handler's coroutine (``takeoff(req)``, ``drop(req)``, ...), whose reply dict is
    checked against the reply model before it is sent.
@@ -38,7 +39,7 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 from companion.tasks import cancel_and_wait
-from mission.schema import (
+from companion.wire.mission import (
     API_VERSION,
     MAX_REQUEST_BYTES,
     REPLY_MODELS,
@@ -50,7 +51,7 @@ from mission.schema import (
     StatusRequest,
     TakeoffRequest,
     decode_body,
-    refusal,
+    refuse,
     validate_request,
 )
 
@@ -62,7 +63,7 @@ _log = logging.getLogger(__name__)
 SERVED_COMMANDS: tuple[str, ...] = ("takeoff", "drop", "goto", "land", "status")
 
 #: ``authenticator(body) -> refusal code or None`` (see companion.daemon.auth).
-Authenticator = Callable[[dict[str, Any]], str | None]
+Authenticator = Callable[[dict[str, Any]], ReplyCode | None]
 
 ReplyLike = Mapping[str, Any] | BaseModel
 
@@ -71,7 +72,7 @@ class MissionHandler(Protocol):
     """What the daemon implements. Each method returns when the command has finished.
 
     The returned dict (or pydantic model) holds at least ``accepted`` and ``code`` (see
-    :mod:`mission.schema`); ``v``, ``cmd`` and ``request_id`` are filled in by the server.
+    :mod:`companion.wire.mission`); ``v``, ``cmd`` and ``request_id`` are filled in by the server.
     A handler may also define ``async def goto(self, req: GotoRequest)``.
     """
 
@@ -108,7 +109,7 @@ def _json_safe(obj: Any) -> Any:
 class MissionApiServer:
     """Async context manager serving the mission API on ``session`` for ``vehicle``.
 
-    :param session: an open zenoh session (``companion.zenoh_session.open_session``).
+    :param session: an open zenoh session (``companion.wire.session.open_session``).
     :param vehicle: vehicle name in the keys (no ``/`` or wildcards).
     :param handler: the daemon's command implementation (:class:`MissionHandler`).
     :param authenticator: request checker, ``None``: no authentication.
@@ -174,7 +175,7 @@ class MissionApiServer:
         if self._inbox is not None:  # queries that arrived but were never started
             while not self._inbox.empty():
                 cmd, query = self._inbox.get_nowait()
-                self._send(cmd, query, refusal(ReplyCode.BUSY, "server shutting down", cmd=cmd))
+                self._send(cmd, query, refuse(ReplyCode.BUSY, "server shutting down", cmd=cmd))
 
     # -- zenoh threads -> loop -------------------------------------------------------------
     def _callback(self, cmd: str) -> Callable[[zenoh.Query], None]:
@@ -184,7 +185,7 @@ class MissionApiServer:
                 assert loop is not None
                 loop.call_soon_threadsafe(self._enqueue, cmd, query)
             except (RuntimeError, AssertionError):  # loop closed: answer from this thread
-                self._send(cmd, query, refusal(ReplyCode.BUSY, "server shutting down", cmd=cmd))
+                self._send(cmd, query, refuse(ReplyCode.BUSY, "server shutting down", cmd=cmd))
 
         return on_query
 
@@ -192,7 +193,7 @@ class MissionApiServer:
         inbox = self._inbox
         if inbox is None or self._task is None or inbox.qsize() >= self._max_pending:
             self._log_refusal(cmd, ReplyCode.BUSY, "too many pending requests", None)
-            self._send(cmd, query, refusal(ReplyCode.BUSY, "too many pending requests", cmd=cmd))
+            self._send(cmd, query, refuse(ReplyCode.BUSY, "too many pending requests", cmd=cmd))
             return
         inbox.put_nowait((cmd, query))
 
@@ -211,7 +212,7 @@ class MissionApiServer:
         try:
             reply = await self._handle(cmd, query)
         except asyncio.CancelledError:
-            self._send(cmd, query, refusal(ReplyCode.ABORTED, "server shutting down", cmd=cmd))
+            self._send(cmd, query, refuse(ReplyCode.ABORTED, "server shutting down", cmd=cmd))
             raise
         self._send(cmd, query, reply)
 
@@ -238,7 +239,7 @@ class MissionApiServer:
                 )
         except RequestRefusedError as exc:
             self._log_refusal(cmd, exc.code, str(exc), request_id)
-            return refusal(exc.code, str(exc), cmd=cmd, request_id=request_id)
+            return refuse(exc.code, str(exc), cmd=cmd, request_id=request_id)
         return await self._call_handler(cmd, request, request_id)
 
     async def _call_handler(
@@ -247,24 +248,27 @@ class MissionApiServer:
         method = getattr(self._handler, cmd, None)
         if method is None:
             self._log_refusal(cmd, ReplyCode.UNSUPPORTED, "not offered", request_id)
-            return refusal(
+            return refuse(
                 ReplyCode.UNSUPPORTED, f"{cmd} is not offered", cmd=cmd, request_id=request_id
             )
         try:
             result = await method(request)
             data = result.model_dump(mode="json") if isinstance(result, BaseModel) else dict(result)
             data.setdefault("v", API_VERSION)
-            data.setdefault("cmd", cmd)
-            data.setdefault("request_id", request_id)
+            # a handler's refuse() leaves these None; the server knows them
+            if data.get("cmd") is None:
+                data["cmd"] = cmd
+            if data.get("request_id") is None:
+                data["request_id"] = request_id
             reply = REPLY_MODELS[cmd].model_validate(data).model_dump(mode="json")
         except asyncio.CancelledError:
             raise
         except (ValidationError, TypeError, ValueError) as exc:
             _log.error("mission %s: handler returned an invalid reply: %s", cmd, exc)
-            return refusal(ReplyCode.INTERNAL, "invalid reply", cmd=cmd, request_id=request_id)
+            return refuse(ReplyCode.INTERNAL, "invalid reply", cmd=cmd, request_id=request_id)
         except Exception:
             _log.exception("mission %s: handler failed", cmd)
-            return refusal(ReplyCode.INTERNAL, "handler failed", cmd=cmd, request_id=request_id)
+            return refuse(ReplyCode.INTERNAL, "handler failed", cmd=cmd, request_id=request_id)
         if reply["accepted"]:
             _log.info(
                 "mission %s accepted (%s, completed=%s) request_id=%s",

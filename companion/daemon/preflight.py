@@ -36,6 +36,7 @@ from enum import StrEnum
 from typing import Any, Literal
 
 from companion.config import CompanionConfig
+from companion.wire.mission import ActuationMode
 
 __all__ = [
     "Finding",
@@ -128,7 +129,7 @@ class ParamSpec:
 class PreflightContext:
     """The parts of the daemon's config the connect checks depend on (seconds, metres)."""
 
-    mode: Literal["thrust", "position"]
+    mode: ActuationMode
     release_method: Literal["gripper", "actuator", "servo"]
     servo_instance: int
     release_ack_timeout_s: float

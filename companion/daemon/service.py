@@ -56,7 +56,7 @@ from companion.daemon.watchdog import SystemdNotifier, Watchdog
 from companion.flight.sequencer import FlightSequencer
 from companion.flightlog import FlightLogWriter
 from companion.tasks import cancel_and_wait
-from companion.zenoh_session import open_session
+from companion.wire.session import open_session
 
 __all__ = ["CompanionService"]
 
@@ -236,7 +236,8 @@ class CompanionService:
         )
         authenticator = None
         if cfg.auth.token_file is not None:
-            from companion.daemon.auth import RequestAuthenticator, load_secret
+            from companion.daemon.auth import RequestAuthenticator
+            from companion.wire.signing import load_secret
 
             authenticator = RequestAuthenticator(
                 load_secret(cfg.auth.token_file), vehicle=cfg.vehicle.name

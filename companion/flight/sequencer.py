@@ -34,9 +34,11 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.control.law import ControlLaw, ControlOutput, DobMode, Setpoint
+from companion.control.law import ControlLaw, ControlOutput, Setpoint
 from companion.flight.vehicle import FlightVehicle, Frame
-from companion.pose import Pose
+from companion.wire.frames import pose_to_ned
+from companion.wire.mission import DobSetting
+from companion.wire.pose import Pose
 
 __all__ = ["EngageInfo", "FlightSequencer", "Phase", "SampleRecorder"]
 
@@ -85,7 +87,7 @@ class _Injection:
 @dataclass(slots=True)
 class _PendingRelease:
     d_l: NDArray[np.float64] | None
-    dob: DobMode
+    dob: DobSetting
     on_release: Callable[[float], None] | None
 
 
@@ -99,8 +101,6 @@ def _with_channel_offset(sp: Setpoint, offset: float) -> Setpoint:
 
 def _yaw_deg(pose: Pose) -> float:
     """NED yaw of a z-up mocap pose, degrees."""
-    from companion.daemon.vehicle_link import pose_to_ned  # MERGE: companion.wire.frames
-
     return math.degrees(pose_to_ned(pose)[5])
 
 
@@ -156,7 +156,7 @@ class FlightSequencer:
         z_ref_m: float,
         pose: Pose,
         t_s: float,
-        dob: DobMode,
+        dob: DobSetting,
     ) -> EngageInfo:
         """Start commanding from ``pose`` (the newest frame), bumplessly: hold its xy and yaw,
         take ``z_ref_m`` as the altitude reference and run ``dob`` from here (it starts at
@@ -182,7 +182,7 @@ class FlightSequencer:
         self,
         *,
         d_l: NDArray[np.float64] | None,
-        dob: DobMode,
+        dob: DobSetting,
         on_release: Callable[[float], None] | None = None,
     ) -> None:
         """Release at the next commanded frame, before its control step, with ``dob`` for the

@@ -16,7 +16,7 @@ JSON object. Requests::
 ``v`` (required) is the protocol version; ``vehicle`` (optional, sent by the mission client)
 must name the vehicle that serves the key, so a signed request cannot be redirected to
 another vehicle; ``request_id`` (optional, ≤ 64 chars) is echoed back; ``auth`` (optional) is
-the signature block of ``companion.daemon.auth`` (``{"ts", "nonce", "mac"}``, HMAC-SHA256 over
+the signature block of ``companion.wire.signing`` (``{"ts", "nonce", "mac"}``, HMAC-SHA256 over
 the canonical JSON of the rest of the body) and is checked by the daemon for the commands that
 move the vehicle. Unknown fields are refused. Units: ``alt_m``
 metres above the takeoff point (z up), ``x_m``/``y_m`` metres in the mocap world frame,
@@ -38,8 +38,8 @@ True
 >>> validate_request("drop", {"v": 1, "cmd": "drop", "mass_kg": "0.095"})
 Traceback (most recent call last):
 ...
-mission.schema.RequestRefusedError: mass_kg: Input should be a valid number
->>> DropReport.model_validate(refusal(ReplyCode.BUSY, "a drop is in progress")).completed
+companion.wire.mission.RequestRefusedError: mass_kg: Input should be a valid number
+>>> DropReport.model_validate(refuse(ReplyCode.BUSY, "a drop is in progress")).completed
 False
 """
 
@@ -60,6 +60,7 @@ __all__ = [
     "MAX_REQUEST_BYTES",
     "REPLY_MODELS",
     "REQUEST_MODELS",
+    "ActuationMode",
     "DobSetting",
     "DropReport",
     "DropRequest",
@@ -73,7 +74,7 @@ __all__ = [
     "StatusRequest",
     "TakeoffRequest",
     "decode_body",
-    "refusal",
+    "refuse",
     "validate_request",
 ]
 
@@ -82,7 +83,24 @@ API_VERSION = 1
 #: Largest accepted request payload, bytes.
 MAX_REQUEST_BYTES = 4096
 
-DobSetting = Literal["none", "standard", "hybrid"]
+
+
+class ActuationMode(StrEnum):
+    """How the daemon commands altitude: ``thrust`` (attitude and collective thrust
+    setpoints, the DOB acts on thrust) or ``position`` (NED position setpoints, the DOB acts on
+    the altitude reference)."""
+
+    THRUST = "thrust"
+    POSITION = "position"
+
+
+class DobSetting(StrEnum):
+    """The disturbance observer during a drop: none, the standard DOB, or the hybrid DOB
+    (standard plus the learning signal d̂_l)."""
+
+    NONE = "none"
+    STANDARD = "standard"
+    HYBRID = "hybrid"
 
 
 class ReplyCode(StrEnum):
@@ -121,7 +139,12 @@ class ReplyCode(StrEnum):
 
 
 class RequestRefusedError(DropRefusedError):
-    """A request failed the server-side checks; ``code`` is a :class:`ReplyCode` value."""
+    """A request failed the server-side checks; ``code`` says which."""
+
+    code: ReplyCode
+
+    def __init__(self, code: ReplyCode, message: str) -> None:
+        super().__init__(code, message)
 
 
 _Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
@@ -266,10 +289,19 @@ _ARGUMENT_CODES = {
 }
 
 
-def refusal(
-    code: str, error: str, *, cmd: str | None = None, request_id: str | None = None
+def refuse(
+    code: ReplyCode, error: str, *, cmd: str | None = None, request_id: str | None = None
 ) -> dict[str, Any]:
-    """A refusal reply dict: ``{"accepted": false, "completed": false, "code", "error"}``."""
+    """A refusal reply: ``{"v", "cmd", "accepted": false, "completed": false, "code", "error",
+    "request_id"}``, ``code`` as its plain string.
+
+    A handler leaves ``cmd`` and ``request_id`` ``None``; the mission API server fills them in.
+    ``{**refuse(ReplyCode.ABORTED, why), "accepted": True}`` is a command that was accepted and
+    stopped before completing.
+
+    >>> refuse(ReplyCode.BUSY, "a drop is in progress", cmd="drop")["code"]
+    'busy'
+    """
     return {
         "v": API_VERSION,
         "cmd": cmd,
