@@ -13,9 +13,10 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Callable
+from types import TracebackType
 from typing import Any
 
-__all__ = ["cancel_and_wait", "wait_until"]
+__all__ = ["AsyncResource", "cancel_and_wait", "wait_until"]
 
 
 async def cancel_and_wait(task: asyncio.Task[Any] | None) -> None:
@@ -42,3 +43,21 @@ async def wait_until(predicate: Callable[[], bool], poll_s: float = 0.02) -> Non
     wait with ``asyncio.timeout``."""
     while not predicate():  # noqa: ASYNC110 -- polled snapshot, no event to wait on
         await asyncio.sleep(poll_s)
+
+
+class AsyncResource:
+    """Base of the async context managers that own tasks or handles: ``async with`` enters
+    with :meth:`__aenter__` (the subclass's) and always leaves through :meth:`aclose`, so
+    closing is one method whether the block ends normally or by an exception."""
+
+    async def aclose(self) -> None:
+        """Release what the resource owns (cancel its tasks, undeclare its handles)."""
+        raise NotImplementedError
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self.aclose()

@@ -8,8 +8,9 @@ import contextlib
 import json
 import logging
 from collections.abc import Callable
-from types import TracebackType
 from typing import Any
+
+from companion.tasks import AsyncResource
 
 __all__ = ["DebugStallServer"]
 
@@ -18,7 +19,7 @@ log = logging.getLogger(__name__)
 MAX_STALL_S = 30.0
 
 
-class DebugStallServer:
+class DebugStallServer(AsyncResource):
     """Serves the queryable while entered; ``stall(duration_s)`` runs on the event loop."""
 
     def __init__(self, *, session: Any, vehicle: str, stall: Callable[[float], None]) -> None:
@@ -47,12 +48,7 @@ class DebugStallServer:
         log.warning("debug.allow_stall: serving %s (test hook, not for flight)", key)
         return self
 
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    async def aclose(self) -> None:
         if self._queryable is not None:
             with contextlib.suppress(Exception):
                 self._queryable.undeclare()

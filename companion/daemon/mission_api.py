@@ -32,13 +32,12 @@ import json
 import logging
 import math
 from collections.abc import Callable, Collection, Mapping
-from types import TracebackType
 from typing import Any, Protocol
 
 import zenoh
 from pydantic import BaseModel, ValidationError
 
-from companion.tasks import cancel_and_wait
+from companion.tasks import AsyncResource, cancel_and_wait
 from companion.wire.mission import (
     API_VERSION,
     MAX_REQUEST_BYTES,
@@ -106,7 +105,7 @@ def _json_safe(obj: Any) -> Any:
     return obj
 
 
-class MissionApiServer:
+class MissionApiServer(AsyncResource):
     """Async context manager serving the mission API on ``session`` for ``vehicle``.
 
     :param session: an open zenoh session (``companion.wire.session.open_session``).
@@ -160,12 +159,7 @@ class MissionApiServer:
         _log.info("mission API serving %s", ", ".join(self._keys.values()))
         return self
 
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    async def aclose(self) -> None:
         for q in self._queryables:
             with contextlib.suppress(zenoh.ZError):
                 q.undeclare()

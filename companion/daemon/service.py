@@ -31,7 +31,6 @@ import time
 from contextlib import AsyncExitStack
 from datetime import UTC, datetime
 from pathlib import Path
-from types import TracebackType
 
 from companion.config import CompanionConfig
 from companion.control.design import design_for_mode
@@ -55,7 +54,7 @@ from companion.daemon.vehicle_link import VehicleLink
 from companion.daemon.watchdog import SystemdNotifier, Watchdog
 from companion.flight.sequencer import FlightSequencer
 from companion.flightlog import FlightLogWriter
-from companion.tasks import cancel_and_wait
+from companion.tasks import AsyncResource, cancel_and_wait
 from companion.wire.session import open_session
 
 __all__ = ["CompanionService"]
@@ -69,7 +68,7 @@ _SEVERITY_LEVEL = {
 }
 
 
-class CompanionService:
+class CompanionService(AsyncResource):
     """The daemon. ``learning``: the hybrid DOB's learning-signal source (``None``: hybrid
     drops are refused ``unsupported``)."""
 
@@ -92,12 +91,7 @@ class CompanionService:
             raise
         return self
 
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    async def aclose(self) -> None:
         await self._stack.aclose()
 
     async def _enter(self, cfg: CompanionConfig) -> None:

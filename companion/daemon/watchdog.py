@@ -33,10 +33,9 @@ import socket
 import threading
 import time
 from collections.abc import Callable, Mapping
-from types import TracebackType
 from typing import Self
 
-from companion.tasks import cancel_and_wait
+from companion.tasks import AsyncResource, cancel_and_wait
 
 __all__ = ["SystemdNotifier", "Watchdog", "watchdog_interval_s"]
 
@@ -165,7 +164,7 @@ def _one_line(text: str) -> str:
     return " ".join(text.splitlines())
 
 
-class Watchdog:
+class Watchdog(AsyncResource):
     """Pings systemd's watchdog while the control loop keeps calling :meth:`feed`.
 
     notifier: where pings go (default :meth:`SystemdNotifier.from_env`). interval_s: seconds
@@ -228,12 +227,7 @@ class Watchdog:
             self._task = asyncio.create_task(self._ping_loop(), name="watchdog_ping_loop")
         return self
 
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    async def aclose(self) -> None:
         task, self._task = self._task, None
         await cancel_and_wait(task)
 
