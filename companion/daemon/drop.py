@@ -64,7 +64,7 @@ __all__ = ["METHODS", "DropSequence", "LearningSignalSource"]
 log = logging.getLogger(__name__)
 
 METHODS = ("paper", "weighted", "lifted")
-_DOB_SETTINGS = ("none", "standard", "hybrid")
+_DOB_SETTINGS = frozenset(d.value for d in DobSetting)
 
 
 class LearningSignalSource(Protocol):
