@@ -22,6 +22,11 @@ integrator from the thrust that actually holds the vehicle rather than from MPC_
 (which is off by the payload's share). :meth:`VehicleLink.commanded_thrust` returns it while it
 is fresh.
 
+Timing hook: with the environment variable :data:`SEND_TRACE_ENV` set to a path, the link
+records the monotonic time (s) at which each setpoint send returned and writes them there as
+float64 when it closes (``companion bench`` uses it to separate the daemon's own time from the
+transport's); unset, the hot path only tests that the recorder is absent.
+
 Lost link: MAVSDK reports a system disconnected after 3 s without heartbeats. The link monitor
 then clears :attr:`VehicleLink.link_up` (the daemon stops commanding) and re-adds the
 connection with capped, jittered exponential backoff until the system is back; the daemon
@@ -34,8 +39,10 @@ import asyncio
 import json
 import logging
 import math
+import os
 import random
 import time
+from array import array
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from types import TracebackType
@@ -60,7 +67,7 @@ from companion.errors import VehicleLinkError
 from companion.pose import Pose
 from companion.tasks import cancel_and_wait
 
-__all__ = ["VehicleLink", "VehicleState", "backoff_delays", "pose_to_ned"]
+__all__ = ["SEND_TRACE_ENV", "VehicleLink", "VehicleState", "backoff_delays", "pose_to_ned"]
 
 log = logging.getLogger(__name__)
 
@@ -70,6 +77,9 @@ MAV_CMD_DO_GRIPPER = 211
 GRIPPER_ACTION_RELEASE = 0
 MAV_RESULT_ACCEPTED = 0
 GUID_OPTIONS_THRUST = 8  # ArduPilot GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust is thrust
+#: Environment variable: file for the setpoint send times (see the module docstring).
+SEND_TRACE_ENV = "COMPANION_SEND_TRACE"
+_SEND_TRACE_MAX = 1_000_000  # 2.8 h at 100 Hz, 8 MB
 
 
 @dataclass(slots=True)
@@ -151,6 +161,9 @@ class VehicleLink:
         self._sp_pos: Any = None
         self._mocap_sync: Any = None
         self._cov_nan = Covariance([math.nan])
+        trace = os.environ.get(SEND_TRACE_ENV)
+        self._send_trace_path = trace or None
+        self._send_trace: array[float] | None = array("d") if trace else None
 
     # ------------------------------------------------------------------ lifecycle
     async def __aenter__(self) -> VehicleLink:
@@ -212,6 +225,21 @@ class VehicleLink:
             log.exception("vehicle link supervisor failed")
         if self._mavsdk is not None:
             self._mavsdk.destroy()
+        self._write_send_trace()
+
+    def _write_send_trace(self) -> None:
+        if self._send_trace is None or self._send_trace_path is None:
+            return
+        try:
+            with open(self._send_trace_path, "wb") as f:  # once, at shutdown
+                self._send_trace.tofile(f)
+        except OSError as exc:
+            log.warning("cannot write the send trace %s: %s", self._send_trace_path, exc)
+
+    def _trace_send(self) -> None:
+        trace = self._send_trace
+        if trace is not None and len(trace) < _SEND_TRACE_MAX:
+            trace.append(time.monotonic())
 
     async def _detect_autopilot(self, system: System) -> None:
         forced = self._cfg.vehicle.autopilot
@@ -351,6 +379,8 @@ class VehicleLink:
             self.setpoints_skipped += 1
             return False
         self._offboard_sync.set_attitude(Attitude(roll_deg, pitch_deg, yaw_deg, thrust))
+        if self._send_trace is not None:
+            self._trace_send()
         self.setpoints_sent += 1
         return True
 
@@ -362,6 +392,8 @@ class VehicleLink:
             self.setpoints_skipped += 1
             return False
         self._offboard_sync.set_position_ned(PositionNedYaw(north_m, east_m, down_m, yaw_deg))
+        if self._send_trace is not None:
+            self._trace_send()
         self.setpoints_sent += 1
         return True
 

@@ -70,6 +70,18 @@ def rotated_path(path: Path, index: int) -> Path:
     return path.with_name(f"{path.stem}.{index}{path.suffix or '.mcap'}")
 
 
+def _name_os_thread(name: str) -> None:
+    """Give the calling thread ``name`` (≤ 15 bytes) in ``/proc/<pid>/task/<tid>/comm``, so
+    per-thread CPU figures can tell the writer from the other threads; no-op off Linux."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None)
+        libc.prctl(15, name.encode()[:15], 0, 0, 0)  # PR_SET_NAME
+    except (OSError, AttributeError):
+        pass
+
+
 def _sanitize(obj: Any) -> Any:
     """Replace non-finite floats by ``None`` (JSON has no NaN) and numpy values by Python ones."""
     if isinstance(obj, float):
@@ -371,6 +383,7 @@ class FlightLogWriter:
 
     def _run(self) -> None:
         """Writer thread: drain the queue, close a chunk at least every interval."""
+        _name_os_thread("flightlog")
         while True:
             timeout_s = max(0.0, self._next_flush_s - self._clock())
             try:
