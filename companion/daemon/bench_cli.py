@@ -57,7 +57,15 @@ from companion.daemon.vehicle_link import SEND_TRACE_ENV
 from companion.pose import Pose, encode_pose
 from companion.zenoh_session import open_session
 
-__all__ = ["add_arguments", "match_first", "run", "run_bench", "thread_cpu_s"]
+__all__ = [
+    "add_arguments",
+    "format_table",
+    "match_first",
+    "run",
+    "run_bench",
+    "thread_cpu_s",
+    "threads_breakdown",
+]
 
 _RATE_HZ = 100.0
 _KEY = "vicon/bench/pose"
@@ -71,6 +79,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration-s", type=float, default=20.0, help="measurement time, s")
     parser.add_argument(
         "--no-baseline", action="store_true", help="measure the daemon only (no minimal loop)"
+    )
+    parser.add_argument(
+        "--daemon-toml",
+        default="",
+        help=r"TOML appended to the daemon's bench config (\n: a line break)",
     )
 
 
@@ -129,7 +142,7 @@ def thread_cpu_s(pid: int) -> dict[int, tuple[str, float]]:
     return out
 
 
-def _threads_breakdown(
+def threads_breakdown(
     before: dict[int, tuple[str, float]], after: dict[int, tuple[str, float]], window_s: float
 ) -> list[dict[str, Any]]:
     """Per thread name: number of threads, total and busiest thread's CPU (% of one core)."""
@@ -269,7 +282,7 @@ def _measure(
         load_1min=load_1min,
         published=stream.published[n_pub0:],
         arrivals=standin.arrivals[n_arr0:],
-        threads=_threads_breakdown(threads0, threads1, t1 - t0) if per_thread else None,
+        threads=threads_breakdown(threads0, threads1, t1 - t0) if per_thread else None,
     )
 
 
@@ -314,7 +327,12 @@ def _summary(w: _Window, rx: dict[int, float], sent: FloatArray) -> dict[str, An
 
 
 def _daemon_phase(
-    tmp: Path, duration_s: float, stream: _PoseStream, standin: _StandIn, z_listen: str
+    tmp: Path,
+    duration_s: float,
+    stream: _PoseStream,
+    standin: _StandIn,
+    z_listen: str,
+    extra_toml: str,
 ) -> dict[str, Any]:
     from companion.flightlog import read_flight_log
 
@@ -323,7 +341,7 @@ def _daemon_phase(
     cfg.write_text(
         f'[vehicle]\nname = "bench"\nmavlink_url = "udpin://127.0.0.1:{standin.port}"\n'
         f'[zenoh]\nconnect = ["{z_listen}"]\nlisten = ["{mission_listen}"]\n'
-        f'[hover]\nsettle_s = 0.5\n[log]\ndirectory = "{tmp / "logs"}"\n'
+        f'[hover]\nsettle_s = 0.5\n[log]\ndirectory = "{tmp / "logs"}"\n{extra_toml}\n'
     )
     trace = tmp / "daemon-send.f64"
     env = {
@@ -391,8 +409,9 @@ def _ratio(a: float | None, b: float | None) -> float | None:
     return None if a is None or not b else a / b
 
 
-def run_bench(duration_s: float, *, baseline: bool = True) -> dict[str, Any]:
-    """Measure the daemon (and the baseline loop) for ``duration_s`` each; return the results."""
+def run_bench(duration_s: float, *, baseline: bool = True, daemon_toml: str = "") -> dict[str, Any]:
+    """Measure the daemon (and the baseline loop) for ``duration_s`` each; return the results.
+    ``daemon_toml`` is appended to the daemon's config."""
     z_listen = f"tcp/127.0.0.1:{_free_port(1)}"
     tmp = Path(tempfile.mkdtemp(prefix="companion-bench-"))
     session = open_session(listen=[z_listen])
@@ -402,7 +421,7 @@ def run_bench(duration_s: float, *, baseline: bool = True) -> dict[str, Any]:
     stream = _PoseStream(session)
     try:
         res: dict[str, Any] = {"duration_s": duration_s, "directory": str(tmp)}
-        res["daemon"] = _daemon_phase(tmp, duration_s, stream, standin, z_listen)
+        res["daemon"] = _daemon_phase(tmp, duration_s, stream, standin, z_listen, daemon_toml)
         if baseline:
             res["baseline"] = _baseline_phase(tmp, duration_s, stream, standin, z_listen)
     finally:
@@ -472,7 +491,11 @@ def format_table(res: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    res = run_bench(args.duration_s, baseline=not args.no_baseline)
+    res = run_bench(
+        args.duration_s,
+        baseline=not args.no_baseline,
+        daemon_toml=args.daemon_toml.encode().decode("unicode_escape"),
+    )
     print(format_table(res))
     if args.json is not None:
         args.json.write_text(json.dumps(res, indent=2) + "\n", encoding="utf-8")

@@ -2,8 +2,15 @@
 
 :class:`VehicleLink` is an async context manager: it connects as a companion computer, waits
 for the autopilot, detects its flavour (PX4 or ArduPilot), reads the hover thrust parameter and
-runs a supervisor task with a TaskGroup of named loops (one per telemetry subscription plus the
-link monitor) that keep :attr:`VehicleLink.state` current.
+keeps :attr:`VehicleLink.state` current: a supervisor task runs a TaskGroup of named loops for
+the state that changes rarely (armed, flight mode, landed state) and the link monitor, and the
+streams that arrive at 20–50 Hz (attitude, position and velocity, the autopilot's
+ATTITUDE_TARGET) are folded into the state by callbacks on MAVSDK's own thread. Those would
+otherwise cost the event loop a wake-up and two scheduling rounds per message (MAVSDK's asyncio
+generators hand every message over with ``call_soon_threadsafe``), about 150 a second on PX4's
+API link, for values the daemon only samples (the 20 Hz ``/telemetry`` log, the engage thrust).
+The callbacks update the state under a lock, so :meth:`VehicleState.to_log` never sees half an
+update.
 
 Hot path: MAVSDK's asyncio wrappers run every call in an executor thread (≈ 70 µs per
 ``await offboard.set_attitude``); the underlying ctypes call only stores and sends the setpoint
@@ -41,10 +48,11 @@ import logging
 import math
 import os
 import random
+import threading
 import time
 from array import array
-from collections.abc import Iterator
-from dataclasses import asdict, dataclass
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any
 
@@ -98,11 +106,25 @@ class VehicleState:
     roll_deg: float = math.nan
     pitch_deg: float = math.nan
     yaw_deg: float = math.nan
+    #: Held by whoever writes several fields at once from another thread.
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
 
     def to_log(self) -> dict[str, Any]:
-        d = asdict(self)
-        d.pop("connected")
-        return d
+        """The ``/telemetry`` fields (all but ``connected``), read under :attr:`lock`."""
+        with self.lock:
+            return {
+                "t_s": self.t_s,
+                "armed": self.armed,
+                "flight_mode": self.flight_mode,
+                "landed_state": self.landed_state,
+                "x_ned_m": self.x_ned_m,
+                "y_ned_m": self.y_ned_m,
+                "z_ned_m": self.z_ned_m,
+                "vz_ned_m_s": self.vz_ned_m_s,
+                "roll_deg": self.roll_deg,
+                "pitch_deg": self.pitch_deg,
+                "yaw_deg": self.yaw_deg,
+            }
 
 
 def backoff_delays(
@@ -161,6 +183,8 @@ class VehicleLink:
         self._sp_pos: Any = None
         self._mocap_sync: Any = None
         self._cov_nan = Covariance([math.nan])
+        #: (unsubscribe function, handle) of the callbacks on MAVSDK's thread.
+        self._stream_subscriptions: list[tuple[Callable[[Any], None], Any]] = []
         trace = os.environ.get(SEND_TRACE_ENV)
         self._send_trace_path = trace or None
         self._send_trace: array[float] | None = array("d") if trace else None
@@ -196,6 +220,7 @@ class VehicleLink:
         except BaseException:
             self._mavsdk.destroy()
             raise
+        self._subscribe_streams()
         self._supervisor = asyncio.create_task(self._supervise(), name="vehicle_link")
         try:  # the first telemetry, so that the state is known when the daemon reports ready
             async with asyncio.timeout(5.0):
@@ -223,6 +248,7 @@ class VehicleLink:
             await cancel_and_wait(self._supervisor)
         except Exception:
             log.exception("vehicle link supervisor failed")
+        self._unsubscribe_streams()
         if self._mavsdk is not None:
             self._mavsdk.destroy()
         self._write_send_trace()
@@ -288,10 +314,7 @@ class VehicleLink:
             tg.create_task(self._armed_loop(), name="armed_loop")
             tg.create_task(self._flight_mode_loop(), name="flight_mode_loop")
             tg.create_task(self._landed_loop(), name="landed_state_loop")
-            tg.create_task(self._attitude_loop(), name="attitude_loop")
-            tg.create_task(self._position_loop(), name="position_loop")
             tg.create_task(self._link_loop(), name="link_loop")
-            tg.create_task(self._attitude_target_loop(), name="attitude_target_loop")
 
     async def _armed_loop(self) -> None:
         async for armed in self.telemetry.subscribe_armed():
@@ -307,27 +330,51 @@ class VehicleLink:
         async for ls in self.telemetry.subscribe_landed_state():
             self.state.landed_state = ls.name
 
-    async def _attitude_loop(self) -> None:
-        async for e in self.telemetry.subscribe_attitude_euler():
-            self.state.roll_deg, self.state.pitch_deg = e.roll_deg, e.pitch_deg
-            self.state.yaw_deg = e.yaw_deg
+    # ------------------------------------------------------------------ streams (MAVSDK thread)
+    def _subscribe_streams(self) -> None:
+        tel, direct = self.telemetry._plugin, self.direct._plugin
+        self._stream_subscriptions = [
+            (tel.unsubscribe_attitude_euler, tel.subscribe_attitude_euler(self._on_attitude)),
+            (
+                tel.unsubscribe_position_velocity_ned,
+                tel.subscribe_position_velocity_ned(self._on_position),
+            ),
+            (
+                direct.unsubscribe_message,
+                direct.subscribe_message("ATTITUDE_TARGET", self._on_attitude_target),
+            ),
+        ]
 
-    async def _position_loop(self) -> None:
-        async for pv in self.telemetry.subscribe_position_velocity_ned():
-            s = self.state
-            s.t_s = time.monotonic()
-            s.x_ned_m, s.y_ned_m = pv.position.north_m, pv.position.east_m
-            s.z_ned_m, s.vz_ned_m_s = pv.position.down_m, pv.velocity.down_m_s
-
-    async def _attitude_target_loop(self) -> None:
-        async for msg in self.direct.subscribe_message("ATTITUDE_TARGET"):
+    def _unsubscribe_streams(self) -> None:
+        for unsubscribe, handle in self._stream_subscriptions:
             try:
-                thrust = float(json.loads(msg.fields_json)["thrust"])
-            except (ValueError, KeyError, TypeError):
-                continue
-            if math.isfinite(thrust) and 0.0 <= thrust <= 1.0:
-                self.autopilot_thrust = thrust
-                self.autopilot_thrust_t_s = time.monotonic()
+                unsubscribe(handle)
+            except Exception:  # the plugin may already be gone
+                log.debug("unsubscribing a telemetry stream failed", exc_info=True)
+        self._stream_subscriptions = []
+
+    def _on_attitude(self, e: Any, _user_data: Any) -> None:
+        s = self.state
+        with s.lock:
+            s.roll_deg, s.pitch_deg, s.yaw_deg = e.roll_deg, e.pitch_deg, e.yaw_deg
+
+    def _on_position(self, pv: Any, _user_data: Any) -> None:
+        p, v, s = pv.position, pv.velocity, self.state
+        t_s = time.monotonic()
+        with s.lock:
+            s.t_s = t_s
+            s.x_ned_m, s.y_ned_m = p.north_m, p.east_m
+            s.z_ned_m, s.vz_ned_m_s = p.down_m, v.down_m_s
+
+    def _on_attitude_target(self, msg: MavlinkMessage, _user_data: Any) -> None:
+        try:
+            thrust = float(json.loads(msg.fields_json)["thrust"])
+        except (ValueError, KeyError, TypeError):
+            return
+        if math.isfinite(thrust) and 0.0 <= thrust <= 1.0:
+            # The time first: a reader that sees the new thrust also sees a fresh time.
+            self.autopilot_thrust_t_s = time.monotonic()
+            self.autopilot_thrust = thrust
 
     def commanded_thrust(self, max_age_s: float = 0.5) -> float | None:
         """The autopilot's commanded collective thrust (0..1) if reported within

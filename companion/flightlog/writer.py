@@ -14,11 +14,17 @@ only the chunk in progress — at most about ``flush_interval_s`` of data — an
 its last complete chunk reads back with :func:`companion.flightlog.read_flight_log`.
 
 Threading. With ``background=True`` (the default, for the daemon) :meth:`FlightLogWriter.write`
-only serialises the message (``json.dumps``) and puts the bytes on a queue; a writer thread
-adds them to the MCAP file, closes chunks on time and does the disk I/O, so compression and
-fsync never run on the control loop. The thread closes a chunk on time even when no message
-arrives. With ``background=False`` everything happens inside :meth:`write`, and a chunk is
-closed by the first write after the interval has elapsed.
+only copies the message (one level) and puts it on a queue; a writer thread serialises it
+(``json``), adds it to the MCAP file, closes chunks on time and does the disk I/O, so neither
+encoding, compression nor fsync runs on the control loop. The thread does not wake per
+message: the write that brings the queue to ``drain_batch`` messages wakes it, and so do chunk
+boundaries, :meth:`~FlightLogWriter.flush` and :meth:`~FlightLogWriter.close`. A 100 Hz loop
+logging three messages per sample thereby costs it about ten wake-ups a second instead of three
+hundred (each a context switch and a GIL hand-off against the loop), and the thread encodes a
+batch at a time, right after a sample, while the loop is idle. It drains the queue before
+closing a chunk, so the crash loss is unchanged, and closes a chunk on time even when no
+message arrives. With ``background=False`` everything happens inside :meth:`write`, and a chunk
+is closed by the first write after the interval has elapsed.
 
 Rotation. When a file has grown past ``rotate_bytes`` (checked at every chunk boundary, so a
 file exceeds it by at most one interval of data) it is finished and the log continues in
@@ -95,12 +101,21 @@ def _sanitize(obj: Any) -> Any:
     return obj
 
 
+#: ``json.dumps(..., allow_nan=False, separators=(",", ":"))`` without building an encoder per
+#: call (``encode`` keeps no state between calls, so one instance serves every thread).
+_ENCODER: Final = json.JSONEncoder(allow_nan=False, separators=(",", ":"))
+
+
 def _dumps(msg: Mapping[str, Any]) -> bytes:
-    """Serialise one message; the fast path is a plain ``json.dumps``."""
+    """Serialise one message; the fast path is a plain JSON encoding.
+
+    >>> _dumps({"t_s": 1.5, "x_m": float("nan"), "seq": 3})
+    b'{"t_s":1.5,"x_m":null,"seq":3}'
+    """
     try:
-        return json.dumps(msg, allow_nan=False, separators=(",", ":")).encode()
+        return _ENCODER.encode(msg).encode()
     except (ValueError, TypeError):
-        return json.dumps(_sanitize(msg), allow_nan=False, separators=(",", ":")).encode()
+        return _ENCODER.encode(_sanitize(msg)).encode()
 
 
 class _McapFile:
@@ -174,6 +189,7 @@ class FlightLogWriter:
     :param overwrite: replace an existing file at ``path`` instead of refusing.
     :param extra_topics: more topics, ``{topic: json_schema_dict}`` (``title`` names the schema).
     :param max_pending: messages queued for the thread beyond which new ones are dropped.
+    :param drain_batch: in background mode, queued messages that wake the writer thread (≥ 1).
     :param clock: monotonic clock in seconds (for the flush interval and the config time).
     """
 
@@ -191,6 +207,7 @@ class FlightLogWriter:
         overwrite: bool = False,
         extra_topics: Mapping[str, Mapping[str, Any]] | None = None,
         max_pending: int = 100_000,
+        drain_batch: int = 32,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if chunk_size <= 0:
@@ -199,11 +216,14 @@ class FlightLogWriter:
             raise ValueError(f"rotate_bytes must be > 0 bytes or None, got {rotate_bytes}")
         if not flush_interval_s > 0:
             raise ValueError(f"flush_interval_s must be > 0 s, got {flush_interval_s}")
+        if drain_batch < 1:
+            raise ValueError(f"drain_batch must be ≥ 1, got {drain_batch}")
         self.path = Path(path)
         self._config = _dumps(dict(config_snapshot or {}))
         self._chunk_size = chunk_size
         self._rotate_bytes = rotate_bytes
         self._flush_interval_s = flush_interval_s
+        self._drain_batch = drain_batch
         self._background = background
         self._fsync = fsync
         self._compression = {
@@ -224,6 +244,8 @@ class FlightLogWriter:
         self._file_index = 0
         self._next_flush_s = 0.0
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        #: Set to make the writer thread drain the queue now (a full batch, flush, close).
+        self._wake = threading.Event()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()  # guards _file between write/flush in sync mode
         self._open = False
@@ -264,6 +286,7 @@ class FlightLogWriter:
         self._closed = True
         if self._thread is not None:
             self._queue.put(_STOP)
+            self._wake.set()
             self._thread.join()
             self._thread = None
         with self._lock:
@@ -291,9 +314,12 @@ class FlightLogWriter:
         """Log ``msg`` on ``topic`` at ``t_s`` (monotonic seconds; also the MCAP log time).
 
         ``t_s`` is added to the message if it has no ``t_s`` field. Non-finite floats are
-        logged as ``null``. The message is serialised before this returns, so the caller may
-        reuse the dict. I/O failures never raise here: they are logged once, counted in
-        :attr:`messages_dropped` and kept in :attr:`error`.
+        logged as ``null``, numpy values as Python ones. The caller may reuse the dict once
+        this returns (it is copied one level deep in background mode, serialised otherwise);
+        values nested in it must not be changed afterwards. I/O failures never raise here:
+        they are logged once, counted in :attr:`messages_dropped` and kept in :attr:`error`.
+        In background mode a message that cannot be serialised is dropped and logged (it
+        cannot raise from the writer thread); without, it raises ``TypeError``.
 
         :raises FlightLogError: the log is not open, or ``topic`` has no schema.
         """
@@ -301,21 +327,22 @@ class FlightLogWriter:
             raise FlightLogError(f"flight log {self.path} is not open")
         if topic not in self._topics:
             raise FlightLogError(f"topic {topic!r} has no schema in the flight log")
-        if "t_s" not in msg:
-            msg = {"t_s": t_s, **msg}
-        data = _dumps(msg)
         log_time_ns = int(t_s * 1e9) if t_s > 0 else 0
         if self.error is not None:
             self.messages_dropped += 1
             return
-        self.messages_written += 1
         if self._background:
-            if self._queue.qsize() >= self._max_pending:
+            pending = self._queue.qsize()
+            if pending >= self._max_pending:
                 self.messages_dropped += 1
-                self.messages_written -= 1
                 return
-            self._queue.put((topic, log_time_ns, data))
+            self.messages_written += 1
+            self._queue.put((topic, log_time_ns, t_s, dict(msg)))
+            if pending + 1 >= self._drain_batch:
+                self._wake.set()
             return
+        data = _dumps(msg if "t_s" in msg else {"t_s": t_s, **msg})
+        self.messages_written += 1
         with self._lock:
             self._add(topic, log_time_ns, data)
             if self._clock() >= self._next_flush_s:
@@ -328,6 +355,7 @@ class FlightLogWriter:
         if self._thread is not None:
             done = threading.Event()
             self._queue.put(done)
+            self._wake.set()
             done.wait(timeout_s)
             return
         with self._lock:
@@ -381,27 +409,37 @@ class FlightLogWriter:
         except (OSError, ValueError) as exc:
             self._fail(exc)
 
+    def _encode_and_add(
+        self, topic: str, log_time_ns: int, t_s: float, msg: dict[str, Any]
+    ) -> None:
+        if "t_s" not in msg:
+            msg = {"t_s": t_s, **msg}
+        try:
+            data = _dumps(msg)
+        except (TypeError, ValueError, RecursionError) as exc:
+            self.messages_dropped += 1
+            _log.error("flight log: %s message not serialisable, dropped: %s", topic, exc)
+            return
+        self._add(topic, log_time_ns, data)
+
     def _run(self) -> None:
-        """Writer thread: drain the queue, close a chunk at least every interval."""
+        """Writer thread: sleep until a batch is queued, a chunk is due, a flush or the close;
+        then drain the queue (encode and add each message) and close the chunk if due."""
         _name_os_thread("flightlog")
         while True:
-            timeout_s = max(0.0, self._next_flush_s - self._clock())
-            try:
-                item = self._queue.get(timeout=timeout_s)
-            except queue.Empty:
-                self._flush_chunk()
-                continue
+            self._wake.wait(max(0.0, self._next_flush_s - self._clock()))
+            self._wake.clear()
             while True:
+                try:
+                    item = self._queue.get_nowait()
+                except queue.Empty:
+                    break
                 if item is _STOP:
                     return
                 if isinstance(item, threading.Event):
                     self._flush_chunk()
                     item.set()
                 else:
-                    self._add(*item)
-                try:
-                    item = self._queue.get_nowait()
-                except queue.Empty:
-                    break
+                    self._encode_and_add(*item)
             if self._clock() >= self._next_flush_s:
                 self._flush_chunk()
