@@ -2,13 +2,7 @@
 
 zenoh runs subscriber callbacks on its own threads. The callback decodes and validates the
 record there (so the event loop only ever sees ready :class:`~companion.pose.Pose` objects)
-and hands each good pose to the loop with ``loop.call_soon_threadsafe``, which is cheap. The
-subscription asks zenoh for a *direct* callback (``zenoh.handlers.Callback(...,
-indirect=False)``): it runs on the zenoh thread that received the sample instead of being
-passed to a Python thread of zenoh-python's, which saves a thread wake-up and a GIL hand-off
-per frame. The callback only decodes, takes a lock for a few counters and schedules the
-hand-off, so it holds that network thread for microseconds; zenoh-python releases the GIL in
-every blocking call (``undeclare``, ``close``, ``reply``), so the loop cannot deadlock with it.
+and hands each good pose to the loop with ``loop.call_soon_threadsafe``, which is cheap.
 Malformed poses are counted per reason and ignored:
 
 =================  =========================================================
@@ -97,15 +91,6 @@ def classify(payload: bytes) -> tuple[Pose | None, str | None]:
     return pose, None
 
 
-def _direct(callback: Any) -> Any:
-    """``callback`` as a zenoh handler that runs on the receiving zenoh thread (see the module
-    docstring); the plain callable where zenoh-python has no ``indirect`` option."""
-    try:
-        return zenoh.handlers.Callback(callback, indirect=False)
-    except (AttributeError, TypeError):
-        return callback
-
-
 class MocapInput:
     """Async context manager: subscribes to ``key`` on ``session`` for its lifetime."""
 
@@ -134,7 +119,7 @@ class MocapInput:
     async def __aenter__(self) -> MocapInput:
         self._loop = asyncio.get_running_loop()
         self._event = asyncio.Event()
-        self._subscriber = self._session.declare_subscriber(self.key, _direct(self._on_sample))
+        self._subscriber = self._session.declare_subscriber(self.key, self._on_sample)
         log.info("mocap input subscribed to %s", self.key)
         return self
 
