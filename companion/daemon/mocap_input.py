@@ -24,6 +24,11 @@ when two frames arrive together (zenoh batches, a busy core); the loop commands 
 The backlog is bounded (``max_backlog`` frames, default 8 = 80 ms at 100 Hz): a consumer that
 falls further behind loses the oldest, counted as ``superseded``. :meth:`MocapInput.age_s` is
 the stale-mocap failsafe's input.
+
+The wait is one bare future per call. Its timeout is one timer that is re-armed only when it
+fires (at the deadline of the wait then in progress), not a timer created and cancelled per
+frame as ``asyncio.timeout`` would: at 100 Hz with a 0.2 s timeout it fires five times a second
+instead of being scheduled a hundred times.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import threading
 import time
 from collections import Counter, deque
@@ -111,14 +117,17 @@ class MocapInput:
         self._last_rx_s: float | None = None
         self._pending: deque[ReceivedPose] = deque(maxlen=max_backlog)
         self._max_backlog_seen = 0
-        self._event: asyncio.Event | None = None
+        #: The pending wait_poses call's future, its deadline (loop time, s) and the timer.
+        self._waiter: asyncio.Future[None] | None = None
+        self._deadline = math.inf
+        self._timer: asyncio.TimerHandle | None = None
+        self._timer_at = math.inf
         self._loop: asyncio.AbstractEventLoop | None = None
         self._subscriber: Any = None
         self._closed = False
 
     async def __aenter__(self) -> MocapInput:
         self._loop = asyncio.get_running_loop()
-        self._event = asyncio.Event()
         self._subscriber = self._session.declare_subscriber(self.key, self._on_sample)
         log.info("mocap input subscribed to %s", self.key)
         return self
@@ -130,6 +139,9 @@ class MocapInput:
         tb: TracebackType | None,
     ) -> None:
         self._closed = True
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
         if self._subscriber is not None:
             try:
                 self._subscriber.undeclare()
@@ -166,25 +178,55 @@ class MocapInput:
         self._pending.append(rp)
         self._max_backlog_seen = max(self._max_backlog_seen, len(self._pending))
         self._latest = rp
-        assert self._event is not None
-        self._event.set()
+        self._resolve()
+
+    def _resolve(self) -> None:
+        waiter = self._waiter
+        if waiter is not None and not waiter.done():
+            waiter.set_result(None)
+
+    def _on_timer(self) -> None:
+        """The timeout timer: end the pending wait if its deadline has come, else re-arm."""
+        self._timer, self._timer_at = None, math.inf
+        if self._waiter is None or self._waiter.done():
+            return
+        assert self._loop is not None
+        if self._loop.time() >= self._deadline - 1e-4:  # call_at may run a hair early
+            self._resolve()
+        else:
+            self._arm_timer()
+
+    def _arm_timer(self) -> None:
+        """Make sure a timer fires at or before the pending wait's deadline."""
+        if self._timer is not None and self._timer_at <= self._deadline:
+            return  # the earlier timer re-arms itself for this deadline when it fires
+        if self._timer is not None:
+            self._timer.cancel()
+        assert self._loop is not None
+        self._timer = self._loop.call_at(self._deadline, self._on_timer)
+        self._timer_at = self._deadline
 
     def wake(self) -> None:
         """Make a pending :meth:`wait_poses` return now (empty if no pose is new)."""
-        if self._event is not None:
-            self._event.set()
+        self._resolve()
 
     async def wait_poses(self, timeout_s: float | None = None) -> list[ReceivedPose]:
         """Every pose not yet taken, oldest first (at most ``max_backlog``); empty if none
-        arrives within ``timeout_s``."""
-        assert self._event is not None, "use MocapInput as an async context manager"
+        arrives within ``timeout_s``. One consumer: a second concurrent call raises."""
+        loop = self._loop
+        assert loop is not None, "use MocapInput as an async context manager"
+        if self._waiter is not None:
+            raise RuntimeError("wait_poses is already being awaited (one consumer only)")
         if not self._pending:
-            self._event.clear()
+            waiter = self._waiter = loop.create_future()
+            if timeout_s is not None:
+                self._deadline = loop.time() + timeout_s
+                self._arm_timer()
             try:
-                async with asyncio.timeout(timeout_s):
-                    await self._event.wait()
-            except TimeoutError:
-                return []
+                await waiter
+            finally:
+                self._waiter = None
+                self._deadline = math.inf
         batch = list(self._pending)
         self._pending.clear()
         return batch
