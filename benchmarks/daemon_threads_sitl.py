@@ -59,8 +59,7 @@ def measure(duration_s: float) -> dict[str, Any]:
             "daemon_cpu_percent": proc.cpu_percent(None),
             "daemon_rss_mb": round(proc.memory_info().rss / 1e6, 1),
             "sitl_cpu_percent": sim.cpu_percent(None),
-            "machine_cpu_percent_of_one_core": psutil.cpu_percent(None)
-            * (psutil.cpu_count() or 1),
+            "machine_cpu_percent_of_one_core": psutil.cpu_percent(None) * (psutil.cpu_count() or 1),
             "load_1min_at_start": load_1min,
             "threads": threads_breakdown(before, after, window_s),
             "status": d.status(),

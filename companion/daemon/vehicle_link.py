@@ -13,9 +13,11 @@ The callbacks update the state under a lock, so :meth:`VehicleState.to_log` neve
 update.
 
 Hot path: MAVSDK's asyncio wrappers run every call in an executor thread (≈ 70 µs per
-``await offboard.set_attitude``); the underlying ctypes call only stores and sends the setpoint
-and returns in ≈ 3 µs, so :meth:`send_attitude`, :meth:`send_position_ned` and
-:meth:`send_vision` call it directly on the event loop. Everything that waits for an ack
+``await offboard.set_attitude``); the underlying ctypes call stores the setpoint and sends the
+datagram on the calling thread, ≈ 3 µs in a tight loop (50–110 µs median once every 10 ms on
+a busy 2-core machine, where the caches are cold and MAVSDK's own threads contend for its
+lock), so :meth:`send_attitude`, :meth:`send_position_ned` and :meth:`send_vision` call it
+directly on the event loop. Everything that waits for an ack
 (arm, takeoff, offboard start/stop, the release) goes through the asyncio API.
 
 Payload release goes through ``mavlink_direct.send_command`` with a raw COMMAND_LONG
