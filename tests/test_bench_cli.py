@@ -27,7 +27,7 @@ def test_match_first_takes_the_first_effect_before_the_next_cause() -> None:
     causes = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
     effects = np.array([0.1, 0.2, 2.5, 3.0, 4.1])
     idx, delay = match_first(causes, effects)
-    assert idx.tolist() == [0.0, 2.0, 3.0]  # cause 1 has no effect before 2; 4 is last
+    assert idx.tolist() == [0, 2, 3]  # cause 1 has no effect before 2; 4 is last
     np.testing.assert_allclose(delay, [0.1, 0.5, 0.0], atol=1e-12)
 
 
@@ -40,27 +40,28 @@ def test_match_first_empty_effects() -> None:
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc is Linux-only")
 def test_thread_cpu_s_sees_a_busy_named_thread() -> None:
     """A thread that names itself and spins 0.3 s shows up under its name with ≈ 0.3 s."""
-    ready, done = threading.Event(), threading.Event()
+    ready, go, spun, leave = (threading.Event() for _ in range(4))
     tids: list[int] = []
 
     def spin() -> None:
         ctypes.CDLL(None).prctl(15, b"spinner", 0, 0, 0)  # PR_SET_NAME
         tids.append(threading.get_native_id())
         ready.set()
-        done.wait()
+        go.wait()
         t_end = time.perf_counter() + 0.3
         while time.perf_counter() < t_end:
             pass
+        spun.set()
+        leave.wait()  # stay alive until /proc has been read
 
     t = threading.Thread(target=spin)
     t.start()
     ready.wait()
     before = thread_cpu_s(os.getpid())
-    done.set()
-    t_thread_end = time.perf_counter() + 0.35
-    while time.perf_counter() < t_thread_end and t.is_alive():
-        time.sleep(0.01)
+    go.set()
+    assert spun.wait(10.0)
     after = thread_cpu_s(os.getpid())
+    leave.set()
     t.join()
     assert after[os.getpid()][0] == "main"
     name, cpu_s = after[tids[0]]

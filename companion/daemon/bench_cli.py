@@ -95,7 +95,9 @@ def _free_port(kind: int) -> int:
         return int(s.getsockname()[1])
 
 
-def match_first(causes: FloatArray, effects: FloatArray) -> tuple[FloatArray, FloatArray]:
+def match_first(
+    causes: FloatArray, effects: FloatArray
+) -> tuple[npt.NDArray[np.int64], FloatArray]:
     """For each cause but the last, the first effect at or after it and before the next cause.
 
     Both arrays sorted (seconds). Returns ``(indices of the matched causes, delays s)``.
@@ -110,7 +112,7 @@ def match_first(causes: FloatArray, effects: FloatArray) -> tuple[FloatArray, Fl
     ok = i < len(effects)
     k, i = k[ok], i[ok]
     ok = effects[i] < causes[k + 1]
-    return k[ok].astype(np.float64), effects[i[ok]] - causes[k[ok]]
+    return k[ok].astype(np.int64), effects[i[ok]] - causes[k[ok]]
 
 
 def _pct(values_s: FloatArray) -> dict[str, float | None]:
@@ -294,13 +296,13 @@ def _summary(w: _Window, rx: dict[int, float], sent: FloatArray) -> dict[str, An
     arr_all = np.array([t for t, _ in w.arrivals])
     arrs = np.array([t for t, new in w.arrivals if new])
     k, e2e = match_first(pubs, arrs)
-    resp = pubs[k.astype(np.int64)] + e2e  # the matched arrivals
+    resp = pubs[k] + e2e  # the matched arrivals
     dev_ms = np.abs(np.diff(resp) * 1e3 - 1e3 / _RATE_HZ)
     rx_t = np.array([rx.get(int(s), np.nan) for s in seqs])
     have_rx = np.isfinite(rx_t)
     rx_sorted = np.sort(rx_t[have_rx])
     k_own, own = match_first(rx_sorted, sent)
-    t_sent_own = rx_sorted[k_own.astype(np.int64)] + own
+    t_sent_own = rx_sorted[k_own] + own
     _, out = match_first(t_sent_own, arrs)
     return {
         "poses_published": len(pubs),
