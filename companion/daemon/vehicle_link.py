@@ -2,13 +2,22 @@
 
 :class:`VehicleLink` is an async context manager: it connects as a companion computer, waits
 for the autopilot, detects its flavour (PX4 or ArduPilot), reads the hover thrust parameter and
-runs a supervisor task with a TaskGroup of named loops (one per telemetry subscription plus the
-link monitor) that keep :attr:`VehicleLink.state` current.
+keeps :attr:`VehicleLink.state` current: a supervisor task runs a TaskGroup of named loops for
+the state that changes rarely (armed, flight mode, landed state) and the link monitor, and the
+streams that arrive at 20–50 Hz (attitude, position and velocity, the autopilot's
+ATTITUDE_TARGET) are folded into the state by callbacks on MAVSDK's own thread. Those would
+otherwise cost the event loop a wake-up and two scheduling rounds per message (MAVSDK's asyncio
+generators hand every message over with ``call_soon_threadsafe``), about 150 a second on PX4's
+API link, for values the daemon only samples (the 20 Hz ``/telemetry`` log, the engage thrust).
+The callbacks update the state under a lock, so :meth:`VehicleState.to_log` never sees half an
+update.
 
 Hot path: MAVSDK's asyncio wrappers run every call in an executor thread (≈ 70 µs per
-``await offboard.set_attitude``); the underlying ctypes call only stores and sends the setpoint
-and returns in ≈ 3 µs, so :meth:`send_attitude`, :meth:`send_position_ned` and
-:meth:`send_vision` call it directly on the event loop. Everything that waits for an ack
+``await offboard.set_attitude``); the underlying ctypes call stores the setpoint and sends the
+datagram on the calling thread, ≈ 3 µs in a tight loop (50–110 µs median once every 10 ms on
+a busy 2-core machine, where the caches are cold and MAVSDK's own threads contend for its
+lock), so :meth:`send_attitude`, :meth:`send_position_ned` and :meth:`send_vision` call it
+directly on the event loop. Everything that waits for an ack
 (arm, takeoff, offboard start/stop, the release) goes through the asyncio API.
 
 Preflight parameters: at connect the link reads the autopilot parameters that
@@ -34,6 +43,11 @@ integrator from the thrust that actually holds the vehicle rather than from MPC_
 (which is off by the payload's share). :meth:`VehicleLink.commanded_thrust` returns it while it
 is fresh.
 
+Timing hook: with the environment variable :data:`SEND_TRACE_ENV` set to a path, the link
+records the monotonic time (s) at which each setpoint send returned and writes them there as
+float64 when it closes (``companion bench`` uses it to separate the daemon's own time from the
+transport's); unset, the hot path only tests that the recorder is absent.
+
 Lost link: MAVSDK reports a system disconnected after 3 s without heartbeats. The link monitor
 then clears :attr:`VehicleLink.link_up` (the daemon stops commanding) and re-adds the
 connection with capped, jittered exponential backoff until the system is back; the daemon
@@ -46,10 +60,13 @@ import asyncio
 import json
 import logging
 import math
+import os
 import random
+import threading
 import time
-from collections.abc import Iterator
-from dataclasses import asdict, dataclass
+from array import array
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any
 
@@ -74,7 +91,7 @@ from companion.tasks import cancel_and_wait
 from companion.wire.frames import pose_to_ned
 from companion.wire.pose import Pose
 
-__all__ = ["VehicleLink", "VehicleState", "backoff_delays", "pose_covariance"]
+__all__ = ["SEND_TRACE_ENV", "VehicleLink", "VehicleState", "backoff_delays", "pose_covariance"]
 
 log = logging.getLogger(__name__)
 
@@ -84,6 +101,9 @@ MAV_CMD_DO_GRIPPER = 211
 GRIPPER_ACTION_RELEASE = 0
 MAV_RESULT_ACCEPTED = 0
 GUID_OPTIONS_THRUST = 8  # ArduPilot GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust is thrust
+#: Environment variable: file for the setpoint send times (see the module docstring).
+SEND_TRACE_ENV = "COMPANION_SEND_TRACE"
+_SEND_TRACE_MAX = 1_000_000  # 2.8 h at 100 Hz, 8 MB
 
 
 @dataclass(slots=True)
@@ -102,11 +122,25 @@ class VehicleState:
     roll_deg: float = math.nan
     pitch_deg: float = math.nan
     yaw_deg: float = math.nan
+    #: Held by whoever writes several fields at once from another thread.
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
 
     def to_log(self) -> dict[str, Any]:
-        d = asdict(self)
-        d.pop("connected")
-        return d
+        """The ``/telemetry`` fields (all but ``connected``), read under :attr:`lock`."""
+        with self.lock:
+            return {
+                "t_s": self.t_s,
+                "armed": self.armed,
+                "flight_mode": self.flight_mode,
+                "landed_state": self.landed_state,
+                "x_ned_m": self.x_ned_m,
+                "y_ned_m": self.y_ned_m,
+                "z_ned_m": self.z_ned_m,
+                "vz_ned_m_s": self.vz_ned_m_s,
+                "roll_deg": self.roll_deg,
+                "pitch_deg": self.pitch_deg,
+                "yaw_deg": self.yaw_deg,
+            }
 
 
 def backoff_delays(
@@ -174,6 +208,11 @@ class VehicleLink:
         mc = config.mocap
         self._cov = Covariance(pose_covariance(mc.position_noise_m, mc.attitude_noise_rad))
         self._max_skew_us = round(mc.max_capture_skew_s * 1e6)
+        #: (unsubscribe function, handle) of the callbacks on MAVSDK's thread.
+        self._stream_subscriptions: list[tuple[Callable[[Any], None], Any]] = []
+        trace = os.environ.get(SEND_TRACE_ENV)
+        self._send_trace_path = trace or None
+        self._send_trace: array[float] | None = array("d") if trace else None
 
     # ------------------------------------------------------------------ lifecycle
     async def __aenter__(self) -> VehicleLink:
@@ -210,6 +249,7 @@ class VehicleLink:
         except BaseException:
             self._mavsdk.destroy()
             raise
+        self._subscribe_streams()
         self._supervisor = asyncio.create_task(self._supervise(), name="vehicle_link")
         try:  # the first telemetry, so that the state is known when the daemon reports ready
             async with asyncio.timeout(5.0):
@@ -237,8 +277,24 @@ class VehicleLink:
             await cancel_and_wait(self._supervisor)
         except Exception:
             log.exception("vehicle link supervisor failed")
+        self._unsubscribe_streams()
         if self._mavsdk is not None:
             self._mavsdk.destroy()
+        self._write_send_trace()
+
+    def _write_send_trace(self) -> None:
+        if self._send_trace is None or self._send_trace_path is None:
+            return
+        try:
+            with open(self._send_trace_path, "wb") as f:  # once, at shutdown
+                self._send_trace.tofile(f)
+        except OSError as exc:
+            log.warning("cannot write the send trace %s: %s", self._send_trace_path, exc)
+
+    def _trace_send(self) -> None:
+        trace = self._send_trace
+        if trace is not None and len(trace) < _SEND_TRACE_MAX:
+            trace.append(time.monotonic())
 
     async def _detect_autopilot(self, system: System) -> None:
         forced = self._cfg.vehicle.autopilot
@@ -318,10 +374,7 @@ class VehicleLink:
             tg.create_task(self._armed_loop(), name="armed_loop")
             tg.create_task(self._flight_mode_loop(), name="flight_mode_loop")
             tg.create_task(self._landed_loop(), name="landed_state_loop")
-            tg.create_task(self._attitude_loop(), name="attitude_loop")
-            tg.create_task(self._position_loop(), name="position_loop")
             tg.create_task(self._link_loop(), name="link_loop")
-            tg.create_task(self._attitude_target_loop(), name="attitude_target_loop")
 
     async def _armed_loop(self) -> None:
         async for armed in self.telemetry.subscribe_armed():
@@ -337,27 +390,51 @@ class VehicleLink:
         async for ls in self.telemetry.subscribe_landed_state():
             self.state.landed_state = ls.name
 
-    async def _attitude_loop(self) -> None:
-        async for e in self.telemetry.subscribe_attitude_euler():
-            self.state.roll_deg, self.state.pitch_deg = e.roll_deg, e.pitch_deg
-            self.state.yaw_deg = e.yaw_deg
+    # ------------------------------------------------------------------ streams (MAVSDK thread)
+    def _subscribe_streams(self) -> None:
+        tel, direct = self.telemetry._plugin, self.direct._plugin
+        self._stream_subscriptions = [
+            (tel.unsubscribe_attitude_euler, tel.subscribe_attitude_euler(self._on_attitude)),
+            (
+                tel.unsubscribe_position_velocity_ned,
+                tel.subscribe_position_velocity_ned(self._on_position),
+            ),
+            (
+                direct.unsubscribe_message,
+                direct.subscribe_message("ATTITUDE_TARGET", self._on_attitude_target),
+            ),
+        ]
 
-    async def _position_loop(self) -> None:
-        async for pv in self.telemetry.subscribe_position_velocity_ned():
-            s = self.state
-            s.t_s = time.monotonic()
-            s.x_ned_m, s.y_ned_m = pv.position.north_m, pv.position.east_m
-            s.z_ned_m, s.vz_ned_m_s = pv.position.down_m, pv.velocity.down_m_s
-
-    async def _attitude_target_loop(self) -> None:
-        async for msg in self.direct.subscribe_message("ATTITUDE_TARGET"):
+    def _unsubscribe_streams(self) -> None:
+        for unsubscribe, handle in self._stream_subscriptions:
             try:
-                thrust = float(json.loads(msg.fields_json)["thrust"])
-            except (ValueError, KeyError, TypeError):
-                continue
-            if math.isfinite(thrust) and 0.0 <= thrust <= 1.0:
-                self.autopilot_thrust = thrust
-                self.autopilot_thrust_t_s = time.monotonic()
+                unsubscribe(handle)
+            except Exception:  # the plugin may already be gone
+                log.debug("unsubscribing a telemetry stream failed", exc_info=True)
+        self._stream_subscriptions = []
+
+    def _on_attitude(self, e: Any, _user_data: Any) -> None:
+        s = self.state
+        with s.lock:
+            s.roll_deg, s.pitch_deg, s.yaw_deg = e.roll_deg, e.pitch_deg, e.yaw_deg
+
+    def _on_position(self, pv: Any, _user_data: Any) -> None:
+        p, v, s = pv.position, pv.velocity, self.state
+        t_s = time.monotonic()
+        with s.lock:
+            s.t_s = t_s
+            s.x_ned_m, s.y_ned_m = p.north_m, p.east_m
+            s.z_ned_m, s.vz_ned_m_s = p.down_m, v.down_m_s
+
+    def _on_attitude_target(self, msg: MavlinkMessage, _user_data: Any) -> None:
+        try:
+            thrust = float(json.loads(msg.fields_json)["thrust"])
+        except (ValueError, KeyError, TypeError):
+            return
+        if math.isfinite(thrust) and 0.0 <= thrust <= 1.0:
+            # The time first: a reader that sees the new thrust also sees a fresh time.
+            self.autopilot_thrust_t_s = time.monotonic()
+            self.autopilot_thrust = thrust
 
     def autopilot_z_ned_m(self, max_age_s: float = 0.5) -> float:
         """The autopilot's local-position z (NED, metres) if reported within ``max_age_s``
@@ -416,6 +493,8 @@ class VehicleLink:
             self.setpoints_skipped += 1
             return False
         self._offboard_sync.set_attitude(Attitude(roll_deg, pitch_deg, yaw_deg, thrust))
+        if self._send_trace is not None:
+            self._trace_send()
         self.setpoints_sent += 1
         return True
 
@@ -427,6 +506,8 @@ class VehicleLink:
             self.setpoints_skipped += 1
             return False
         self._offboard_sync.set_position_ned(PositionNedYaw(north_m, east_m, down_m, yaw_deg))
+        if self._send_trace is not None:
+            self._trace_send()
         self.setpoints_sent += 1
         return True
 
