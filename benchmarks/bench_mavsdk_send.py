@@ -21,7 +21,6 @@ import time
 from typing import Any
 
 import numpy as np
-from companion.daemon.bench_cli import _free_port, _StandIn
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.mocap import (
     AngleBody,
@@ -31,6 +30,8 @@ from mavsdk.asyncio.plugins.mocap import (
     VisionPositionEstimate,
 )
 from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
+
+from companion.bench.hot_path import _free_port, _StandIn
 
 
 def _stats_us(samples_s: list[float]) -> dict[str, float]:

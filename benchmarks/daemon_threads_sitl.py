@@ -30,9 +30,10 @@ import psutil
 _REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(_REPO / "tests"))
 
-from companion.daemon.bench_cli import thread_cpu_s, threads_breakdown  # noqa: E402
 from daemon_process import running_daemon  # noqa: E402
 from sitl_process import running_sitl  # noqa: E402
+
+from companion.bench.hot_path import thread_cpu_s, threads_breakdown  # noqa: E402
 
 
 def measure(duration_s: float) -> dict[str, Any]:

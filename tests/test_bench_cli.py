@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from companion.daemon.bench_cli import (
+
+from companion.bench.hot_path import (
     format_table,
     match_first,
     run_bench,

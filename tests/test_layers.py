@@ -27,6 +27,7 @@ LAYERS: dict[str, int] = {
     "companion.predictor": 4,
     "companion.daemon": 5,
     "companion.experiment": 6,
+    "companion.bench": 6,
     "companion.cli": 7,
     "companion.__main__": 7,
 }

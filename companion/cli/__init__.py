@@ -20,7 +20,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "train": ("companion.cli.train", "train the disturbance predictor (needs torch)"),
     "precompute": ("companion.cli.precompute", "fill the learning-signal cache"),
     "report": ("companion.cli.report", "print drop metrics and plots from an MCAP log"),
-    "bench": ("companion.daemon.bench_cli", "measure the daemon's hot path over the SITL"),
+    "bench": ("companion.bench.hot_path", "measure the daemon's hot path over the SITL"),
     "experiment": ("companion.cli.experiment", "reproduce the paper's section 4 experiment"),
 }
 

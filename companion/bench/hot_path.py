@@ -9,7 +9,7 @@ MPC_THR_HOVER, a 5 Hz LOCAL_POSITION_NED). Against that stand-in, in one run:
 1. **daemon**: ``companion run`` in its own process with a config pointing at the bench (MCAP
    logging on); ``mission takeoff`` (which then only enters offboard); measured for
    ``--duration-s``; stopped with SIGTERM.
-2. **baseline**: :mod:`companion.daemon.bench_baseline` (zenoh subscriber → one pymavlink
+2. **baseline**: :mod:`companion.bench.minimal_loop` (zenoh subscriber → one pymavlink
    SET_ATTITUDE_TARGET per pose, nothing else) on the same MAVLink port, measured for the same
    time (skip with ``--no-baseline``).
 
@@ -386,7 +386,7 @@ def _baseline_phase(
     standin.detect_resends = False  # the baseline sends the same level attitude every time
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "companion.daemon.bench_baseline", "--connect", z_listen,
+        [sys.executable, "-m", "companion.bench.minimal_loop", "--connect", z_listen,
          "--key", _KEY, "--mavlink", f"udpin:127.0.0.1:{standin.port}", "--trace", str(trace)],
         stdout=subprocess.PIPE,
         stderr=(tmp / "baseline-stderr.log").open("w"),

@@ -1,6 +1,6 @@
 """The minimal pose → setpoint loop that ``companion bench`` compares the daemon against.
 
-``python -m companion.daemon.bench_baseline --connect ENDPOINT --key KEY --mavlink URL
+``python -m companion.bench.minimal_loop --connect ENDPOINT --key KEY --mavlink URL
 --trace FILE``: a zenoh subscriber on the mocap key whose callback decodes each pose and sends
 one pymavlink SET_ATTITUDE_TARGET (level attitude, hover thrust 0.5) to the autopilot, on the
 zenoh callback thread. Nothing else: no event loop, no telemetry, no log, no heartbeat of its
