@@ -41,11 +41,11 @@ import threading
 import time
 from collections import Counter, deque
 from dataclasses import dataclass
-from types import TracebackType
 from typing import Any
 
 import zenoh
 
+from companion.tasks import AsyncResource
 from companion.wire.pose import (
     POSE_FLAG_VALID,
     POSE_MAGIC,
@@ -97,7 +97,7 @@ def classify(payload: bytes) -> tuple[Pose | None, str | None]:
     return pose, None
 
 
-class MocapInput:
+class MocapInput(AsyncResource):
     """Async context manager: subscribes to ``key`` on ``session`` for its lifetime."""
 
     def __init__(self, *, session: zenoh.Session, key: str, max_backlog: int = 8) -> None:
@@ -132,12 +132,7 @@ class MocapInput:
         log.info("mocap input subscribed to %s", self.key)
         return self
 
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    async def aclose(self) -> None:
         self._closed = True
         if self._timer is not None:
             self._timer.cancel()

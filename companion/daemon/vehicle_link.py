@@ -67,7 +67,6 @@ import time
 from array import array
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from types import TracebackType
 from typing import Any
 
 from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk, System
@@ -87,7 +86,7 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from companion.config import CompanionConfig
 from companion.daemon import preflight
 from companion.errors import VehicleLinkError
-from companion.tasks import cancel_and_wait
+from companion.tasks import AsyncResource, cancel_and_wait
 from companion.wire.frames import pose_to_ned
 from companion.wire.pose import Pose
 
@@ -173,7 +172,7 @@ def pose_covariance(position_noise_m: float, attitude_noise_rad: float) -> list[
     return [variances[row] if col == row else 0.0 for row in range(6) for col in range(row, 6)]
 
 
-class VehicleLink:
+class VehicleLink(AsyncResource):
     """Async context manager owning the MAVSDK instance and the telemetry loops."""
 
     def __init__(self, *, config: CompanionConfig) -> None:
@@ -267,12 +266,7 @@ class VehicleLink:
         )
         return self
 
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    async def aclose(self) -> None:
         try:
             await cancel_and_wait(self._supervisor)
         except Exception:
