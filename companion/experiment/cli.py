@@ -2,8 +2,9 @@
 
 Identification, design, the drop dataset, training, learning signals, then scenario 1
 (0.095 kg) and 2 (0.145 kg) as none / standard / hybrid per learning-filter method, through
-the whole product (``--stack full``: SITL process, daemon process, mission client) or
-in-process (``--stack sim``). Outputs under ``--out``: ``report.json``, ``table.md``,
+the whole product (``--stack full``: SITL process, daemon process, mission client), the same
+with PX4 SITL/SIH as the vehicle (``--stack px4``, needs ``PX4_SITL_DIR``) or in-process
+(``--stack sim``). Outputs under ``--out``: ``report.json``, ``table.md``,
 ``table.txt``, ``figures/*.png``, ``logs/*.mcap``; artefacts of steps 1–5 are reused while
 their inputs are unchanged.
 """
@@ -51,9 +52,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--seed", type=int, default=0, help="seed of every random choice")
     a(
         "--stack",
-        choices=("full", "sim"),
+        choices=("full", "sim", "px4"),
         default="full",
-        help="step 6 through the product (full) or in-process (sim)",
+        help="step 6 through the product (full), the same on PX4 SITL/SIH (px4, needs "
+        "PX4_SITL_DIR) or in-process (sim)",
     )
     a("--trials", type=int, default=0, help="Monte-Carlo trials (with --stack sim)")
     a("--methods", type=_methods, default=list(_METHODS), help="learning-filter methods")
@@ -74,6 +76,13 @@ def run(args: argparse.Namespace) -> int:
     if args.trials and args.stack != "sim":
         print("--trials needs --stack sim", file=sys.stderr)
         return 2
+    if args.stack == "px4":
+        from sitl.px4sih.launcher import PX4_SITL_DIR_ENV, px4_sitl_dir
+
+        if px4_sitl_dir() is None:
+            print(f"--stack px4 needs {PX4_SITL_DIR_ENV} (a PX4 SITL build with bin/px4)",
+                  file=sys.stderr)  # fmt: skip
+            return 2
     if args.default_method not in args.methods:
         args.methods = [*args.methods, args.default_method]
     cfg = ExperimentConfig(

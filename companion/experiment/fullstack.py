@@ -17,6 +17,14 @@ Per case, in real time:
    payload it does not know to be attached;
 4. the daemon gets SIGTERM (control back to the autopilot, log finished), then the SITL.
 
+With ``vehicle="px4"`` (``companion experiment --stack px4``) the vehicle of every case is
+PX4 v1.16 SITL with its SIH simulator (:mod:`sitl.px4sih`, needs ``PX4_SITL_DIR``) instead of
+``python -m sitl``: a fresh PX4 per case with ``SIH_MASS`` = vehicle + payload, which the rig
+lowers by the payload when it sees the daemon's release command; the mission waits for PX4's
+pre-arm checks (its EKF fuses the mocap the daemon forwards) before the take-off. The rig's
+ground-truth log gives each case's peak rise after the release
+(:func:`sitl.px4sih.peak.release_peak`).
+
 The metrics are the daemon's own reply; the trace for the figures is read back from the
 daemon's MCAP log. ``parallel`` cases run at once, each on its own ports (2 on this 2-core
 machine keeps every 100 Hz loop on time).
@@ -65,7 +73,13 @@ from sitl.process import (
     wait_for_line,
 )
 
-__all__ = ["RETRY_CODES", "FullStackError", "FullStackOptions", "fly_case_full", "fly_cases_full"]
+__all__ = [
+    "RETRY_CODES",
+    "FullStackError",
+    "FullStackOptions",
+    "fly_case_full",
+    "fly_cases_full",
+]
 
 #: Outcomes of a flight that say nothing about the DOB (the stack was not ready, a process
 #: did not start, or the loop lost mocap and the failsafe ended the window): such a case is
@@ -92,7 +106,8 @@ class FullStackOptions:
     daemon's ``hover.settle_s`` / ``hover.steady_s`` (s): the hover after offboard entry must
     have settled before the drop (the payload's weight makes the entry transient last
     several seconds; the daemon's 2 s default drops in it). max_attempts: flights per case
-    when the outcome is one of :data:`RETRY_CODES`."""
+    when the outcome is one of :data:`RETRY_CODES`. vehicle: ``builtin`` (``python -m sitl``)
+    or ``px4`` (the PX4 SIH rig, :mod:`sitl.px4sih`; its ``autopilot`` is px4)."""
 
     design_file: Path
     plant: PlantConfig
@@ -111,6 +126,7 @@ class FullStackOptions:
     settle_s: float = 8.0
     steady_s: float = 2.0
     max_attempts: int = 2
+    vehicle: str = "builtin"
 
 
 def _toml_value(v: Any) -> str:
@@ -180,6 +196,13 @@ def _fly_daemon(
     try:
         if wait_for_line(daemon, "companion ready", 60.0) is None:
             raise FullStackError(f"{case.name}: daemon did not start; see {d / 'daemon.log'}")
+        if opts.vehicle == "px4":
+            from sitl.px4sih.process import wait_px4_ready
+
+            try:  # PX4's EKF needs the mocap the daemon now forwards before it can arm
+                wait_px4_ready(sitl, timeout_s=60.0)
+            except TimeoutError as exc:
+                raise FullStackError(f"{case.name}: {exc}") from exc
         return asyncio.run(_mission(case, listen, opts))
     finally:
         stop_process(daemon)
@@ -212,15 +235,29 @@ def fly_case_full(case: Case, opts: FullStackOptions) -> CaseResult:
     )
     env = _env()
     sitl_log = d / "sitl.log"
-    sitl_process = running_sitl(
-        autopilot=opts.autopilot,
-        plant=plant_file,
-        events=d / "events.jsonl",
-        verbose=0,
-        stderr_path=sitl_log,
-        env=env,
-        ready_timeout_s=30.0,
-    )
+    sitl_process: contextlib.AbstractContextManager[SitlHandle]
+    if opts.vehicle == "px4":
+        from sitl.px4sih.process import running_px4_sih
+
+        sitl_process = running_px4_sih(
+            payload_kg=case.mass_kg,
+            events=d / "events.jsonl",
+            truth_log=d / "truth.jsonl",
+            rootfs=d / "px4-rootfs",
+            stderr_path=sitl_log,
+            env=env,
+            extra_args=("--seed", str(opts.seeds[case.mass_kg])),
+        )
+    else:
+        sitl_process = running_sitl(
+            autopilot=opts.autopilot,
+            plant=plant_file,
+            events=d / "events.jsonl",
+            verbose=0,
+            stderr_path=sitl_log,
+            env=env,
+            ready_timeout_s=30.0,
+        )
     try:
         with sitl_process as sitl:
             rep = _fly_daemon(case, sitl, listen, env, opts)
@@ -257,6 +294,10 @@ def fly_case_full(case: Case, opts: FullStackOptions) -> CaseResult:
             "max_sample_gap_s": rep.get("max_sample_gap_s"),
         },
     )
+    if opts.vehicle == "px4" and (d / "truth.jsonl").exists():
+        from sitl.px4sih.peak import release_peak
+
+        res.health.update(release_peak(d / "truth.jsonl", d / "events.jsonl"))
     if not rep.get("accepted"):
         res.trace["refused"] = np.array([0.0])
         res.log = f"refused: {rep.get('code')}: {rep.get('error')}"

@@ -6,8 +6,9 @@
 4. train the predictor (torch, :func:`~companion.experiment.steps.train_step`);
 5. precompute the learning signals (:func:`~companion.experiment.steps.signals_step`);
 6. fly every case — none, standard, hybrid per method — at each mass, through the whole
-   product (``full``, :mod:`companion.experiment.fullstack`) or in-process (``sim``,
-   :mod:`companion.experiment.simstack`).
+   product (``full``, :mod:`companion.experiment.fullstack`), the same with PX4 SITL (SIH) as
+   the vehicle (``px4``, :mod:`sitl.px4sih`; steps 1–5 still use the built-in plant) or
+   in-process (``sim``, :mod:`companion.experiment.simstack`).
 
 Steps 1–5 are stored under ``<out>/artefacts/<step>`` and reused when their inputs (and the
 keys of the steps they read) are unchanged (:mod:`companion.experiment.artefacts`); step 6 is
@@ -52,6 +53,8 @@ __all__ = ["SCHEMA_VERSION", "ExperimentConfig", "case_seeds", "run_experiment"]
 
 _LOG = logging.getLogger(__name__)
 SCHEMA_VERSION = 1
+#: MPC_THR_HOVER of PX4's SIH quadrotor X airframe (``rc.mc_defaults``), what the daemons read.
+PX4_MPC_THR_HOVER = 0.5
 #: Bumped when a step's code changes what it produces (part of every artefact key).
 PIPELINE_VERSION = 3  # 2: the DOB runs through the hover (dataset flights); 3: DOB-usable P̂ order
 
@@ -67,7 +70,7 @@ class ExperimentConfig:
     mode: Literal["thrust", "position"] = "thrust"
     autopilot: Literal["px4", "ardupilot"] = "px4"
     seed: int = 0
-    stack: Literal["full", "sim"] = "full"
+    stack: Literal["full", "sim", "px4"] = "full"
     trials: int = 0
     methods: list[str] = field(default_factory=lambda: ["paper", "weighted", "lifted"])
     default_method: str = "lifted"
@@ -258,6 +261,7 @@ def run_experiment(
     else:
         from companion.experiment.fullstack import FullStackOptions, fly_cases_full
 
+        px4 = cfg.stack == "px4"
         results = fly_cases_full(
             cases,
             FullStackOptions(
@@ -265,13 +269,16 @@ def run_experiment(
                 plant=plant,
                 seeds=seeds,
                 mode=cfg.mode,
-                autopilot=cfg.autopilot,
+                autopilot="px4" if px4 else cfg.autopilot,
                 weights=weights,
-                hover_thrust=hover,
+                # the daemons read MPC_THR_HOVER from PX4 (its SIH airframe's 0.5), and their
+                # learning-signal cache is keyed by the hover thrust they read
+                hover_thrust=PX4_MPC_THR_HOVER if px4 else hover,
                 work_dir=out / "fullstack",
                 log_dir=log_dir,
-                parallel=cfg.parallel_flights,
+                parallel=1 if px4 else cfg.parallel_flights,
                 signals=signals,
+                vehicle="px4" if px4 else "builtin",
             ),
             say=say,
         )
@@ -287,6 +294,7 @@ def run_experiment(
         "methods": hybrid_methods,
         "mode": cfg.mode,
         "autopilot": cfg.autopilot if cfg.stack == "full" else "px4",
+        "vehicle": "px4-sih" if cfg.stack == "px4" else "builtin",
         "seed": cfg.seed,
         "masses_kg": list(cfg.masses),
         "plant_file": None if cfg.plant_path is None else str(cfg.plant_path),
@@ -354,6 +362,13 @@ def _notes(cfg: ExperimentConfig) -> list[str]:
         "hybrid DOB hovers as the standard one and, at the release command, keeps its state "
         "and starts d_l)"
     )
+    if cfg.stack == "px4":
+        return [
+            f"px4 stack: PX4 v1.16 SITL with SIH as the vehicle (sitl.px4sih), one PX4 per case "
+            f"with SIH_MASS = 1.0 kg + payload, lowered at the daemon's release command; steps "
+            f"1-5 (identification, design, dataset, training) ran on the built-in plant, so "
+            f"the design is not fitted to SIH; {dob}"
+        ]
     if cfg.stack == "full":
         return [
             f"full stack: {dob}; the daemons' learning-signal provider uses step 4's predictor "

@@ -66,18 +66,31 @@ def build_parser() -> argparse.ArgumentParser:
     a("--subject", default="drone1", help="mocap subject: vicon/<subject>/pose")
     a("--vehicle-mass-kg", type=float, default=1.0, help="SIH mass without payload, kg")
     a("--payload-kg", type=float, default=0.0, help="hooked payload, kg (SIH_MASS adds it)")
-    a("--estimator", choices=("vision", "gps"), default="vision",
-      help="EKF2 on the forwarded mocap (vision) or SIH's GNSS/baro/mag (gps)")
-    a("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
-      help="PX4 parameter at start (repeatable)")
+    a(
+        "--estimator",
+        choices=("vision", "gps"),
+        default="vision",
+        help="EKF2 on the forwarded mocap (vision) or SIH's GNSS/baro/mag (gps)",
+    )
+    a(
+        "--param",
+        type=_param,
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="PX4 parameter at start (repeatable)",
+    )
     a("--truth-rate-hz", type=float, default=250.0, help="HIL_STATE_QUATERNION rate asked")
     a("--mocap-rate-hz", type=float, default=100.0, help="mocap frames per second")
     a("--mocap-noise-m", type=float, default=0.0005, help="mocap position noise SD, m")
     a("--mocap-latency-s", type=float, default=0.0, help="capture-to-publish delay, s")
     a("--release-delay-s", type=float, default=0.0, help="release command to mass change, s")
     a("--release-servo", type=int, default=9, help="DO_SET_SERVO instance that releases")
-    a("--forward-vision", action="store_true",
-      help="send the mocap poses to PX4 as VISION_POSITION_ESTIMATE (no companion)")
+    a(
+        "--forward-vision",
+        action="store_true",
+        help="send the mocap poses to PX4 as VISION_POSITION_ESTIMATE (no companion)",
+    )
     a("--ulog", action="store_true", help="keep PX4's ULog logger on (SDLOG_MODE default)")
     a("--seed", type=int, default=0, help="mocap noise and fault RNG seed")
     a("--events", type=Path, default=None, help="append JSONL events to FILE")

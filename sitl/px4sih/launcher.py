@@ -118,8 +118,8 @@ class Px4Process:
             HEADLESS="1",
         )
         for name, value in self.params.items():
-            env[f"PX4_PARAM_{name}"] = repr(float(value)) if isinstance(value, float) else str(
-                value
+            env[f"PX4_PARAM_{name}"] = (
+                repr(float(value)) if isinstance(value, float) else str(value)
             )
         return env
 
@@ -142,7 +142,7 @@ class Px4Process:
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
-            preexec_fn=_die_with_parent,  # noqa: PLW1509 - only prctl, no locks taken
+            preexec_fn=_die_with_parent,
         )
         self._reader = threading.Thread(target=self._read_console, name="px4-console", daemon=True)
         self._reader.start()
@@ -158,7 +158,8 @@ class Px4Process:
         _log.info("PX4 started (pid %s)", self._proc.pid)
 
     def _read_console(self) -> None:
-        assert self._proc is not None and self._proc.stdout is not None
+        assert self._proc is not None
+        assert self._proc.stdout is not None
         with self.console_path.open("wb") as fh:
             for raw in self._proc.stdout:
                 fh.write(raw)

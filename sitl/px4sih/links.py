@@ -216,9 +216,7 @@ class GroundLink:
 
     def command_long(self, command: int, *params: float, confirmation: int = 0) -> None:
         p = [float(v) for v in params] + [0.0] * (7 - len(params))
-        self.send(
-            "command_long_send", _PX4_SYSID, _PX4_COMPID, command, confirmation, *p[:7]
-        )
+        self.send("command_long_send", _PX4_SYSID, _PX4_COMPID, command, confirmation, *p[:7])
 
     def command(self, command: int, *params: float, timeout_s: float = 3.0) -> int | None:
         """COMMAND_LONG, resent every 0.5 s until a COMMAND_ACK; its result (None: no ack)."""

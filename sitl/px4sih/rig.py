@@ -271,7 +271,8 @@ class Px4SihRig:
         """PX4's pre-arm checks pass and it reports a local position (fresh, < 1 s)."""
         now = time.monotonic()
         g = self.ground
-        return g.prearm_ok and now - g.local_position_mono_s < 1.0 and now - g.heartbeat_mono_s < 2.0
+        fresh = now - g.local_position_mono_s < 1.0 and now - g.heartbeat_mono_s < 2.0
+        return g.prearm_ok and fresh
 
     # ---------------------------------------------------------------- mocap
     def _mocap_loop(self) -> None:
@@ -350,9 +351,9 @@ class Px4SihRig:
         """Whether a COMMAND_LONG / COMMAND_INT releases the payload (module docstring)."""
         cmd = int(msg.command)
         if cmd == MAV_CMD_DO_GRIPPER:
-            return int(round(msg.param2)) == GRIPPER_ACTION_RELEASE
+            return round(msg.param2) == GRIPPER_ACTION_RELEASE
         if cmd == MAV_CMD_DO_SET_SERVO:
-            return int(round(msg.param1)) == self.cfg.release_servo and (
+            return round(msg.param1) == self.cfg.release_servo and (
                 msg.param2 >= self.cfg.release_pwm_min
             )
         if cmd == MAV_CMD_DO_SET_ACTUATOR:

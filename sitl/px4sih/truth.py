@@ -34,7 +34,9 @@ __all__ = ["EARTH_RADIUS_M", "GeoReference", "TruthSample", "frd_ned_to_flu_worl
 EARTH_RADIUS_M = 6_371_000.0
 
 
-def frd_ned_to_flu_world(w: float, x: float, y: float, z: float) -> tuple[float, float, float, float]:
+def frd_ned_to_flu_world(
+    w: float, x: float, y: float, z: float
+) -> tuple[float, float, float, float]:
     """Body-FRD→NED quaternion (scalar first) to body-FLU→world (x fwd, y left, z up)."""
     return w, x, -y, -z
 
