@@ -169,7 +169,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 1
         gcs = "-" if args.gcs_port is None else str(args.gcs_port)
         print(
-            f"SITL ready autopilot=px4 sysid=1 api=127.0.0.1:{args.api_port} "
+            f"SITL ready autopilot=px4 sysid={rig.px4.sysid} api=127.0.0.1:{args.api_port} "
             f"gcs=127.0.0.1:{gcs} zenoh={args.zenoh_listen} subject={args.subject} "
             f"pid={os.getpid()} simulator=px4-sih instance={args.instance} px4_pid={rig.px4.pid}",
             flush=True,

@@ -105,6 +105,11 @@ class Px4Process:
         return 14580 + self.instance
 
     @property
+    def sysid(self) -> int:
+        """PX4's MAVLink system id: its start script sets MAV_SYS_ID to instance + 1."""
+        return self.instance + 1
+
+    @property
     def pid(self) -> int | None:
         return None if self._proc is None else self._proc.pid
 

@@ -40,7 +40,6 @@ __all__ = ["ApiProxy", "GroundLink", "LinkCounters"]
 
 _log = logging.getLogger(__name__)
 _UDP_MAX_B = 65535
-_PX4_SYSID = 1
 _PX4_COMPID = 1
 _GCS_SYSID = 255
 _GCS_COMPID = 190
@@ -53,6 +52,40 @@ def _codec(sysid: int, compid: int) -> Any:
     mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
     mav.robust_parsing = True
     return mav
+
+
+#: Messages the ground link decodes; the rest of PX4's GCS streams are only forwarded.
+_GROUND_WANTED = frozenset({0, 1, 22, 32, 77, 115, 253})  # HEARTBEAT SYS_STATUS PARAM_VALUE
+# LOCAL_POSITION_NED COMMAND_ACK HIL_STATE_QUATERNION STATUSTEXT
+
+
+def split_frames(data: bytes) -> list[tuple[int, bytes]]:
+    """The MAVLink frames of a datagram as ``(msgid, frame bytes)``; bytes that start no frame
+    are skipped. PX4 packs several messages into one datagram; picking the frames by id before
+    decoding spares the CPU the ~800 messages/s of the GCS streams the rig does not read.
+
+    >>> hb = bytes([0xFD, 9, 0, 0, 0, 1, 1, 0, 0, 0]) + bytes(9) + b"ck"
+    >>> [(i, len(f)) for i, f in split_frames(b"x" + hb + hb)]
+    [(0, 21), (0, 21)]
+    """
+    out: list[tuple[int, bytes]] = []
+    i, n = 0, len(data)
+    while i < n:
+        magic = data[i]
+        if magic == 0xFD and i + 10 <= n:
+            size = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+            msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+        elif magic == 0xFE and i + 6 <= n:
+            size = 8 + data[i + 1]
+            msgid = data[i + 5]
+        else:
+            i += 1
+            continue
+        if i + size > n:
+            break
+        out.append((msgid, data[i : i + size]))
+        i += size
+    return out
 
 
 def _udp_socket() -> socket.socket:
@@ -99,10 +132,12 @@ class GroundLink:
         self,
         *,
         px4_port: int,
+        px4_sysid: int = 1,
         client_port: int | None = None,
         on_message: Callable[[Any, float], None] | None = None,
     ) -> None:
         self._px4 = ("127.0.0.1", px4_port)
+        self.sysid = px4_sysid
         self._sock = _udp_socket()
         self._client = None if client_port is None else ("127.0.0.1", client_port)
         self._client_sock = _udp_socket() if client_port is not None else None
@@ -167,16 +202,19 @@ class GroundLink:
             if self._client_sock is not None and self._client is not None:
                 _sendto(self._client_sock, data, self._client)
             t_mono = time.monotonic()
-            try:
-                msgs = self._rx.parse_buffer(data) or []
-            except Exception:  # robust_parsing: a corrupt packet is skipped
-                continue
-            for msg in msgs:
-                self._handle(msg, t_mono)
+            for msgid, frame in split_frames(data):
+                if msgid not in _GROUND_WANTED:
+                    continue
+                try:
+                    msgs = self._rx.parse_buffer(frame) or []
+                except Exception:  # robust_parsing: a corrupt frame is skipped
+                    continue
+                for msg in msgs:
+                    self._handle(msg, t_mono)
 
     def _handle(self, msg: Any, t_mono: float) -> None:
         kind = msg.get_type()
-        if msg.get_srcSystem() != _PX4_SYSID:
+        if msg.get_srcSystem() != self.sysid:
             return
         if kind == "HIL_STATE_QUATERNION":
             self.truth_count += 1
@@ -216,7 +254,7 @@ class GroundLink:
 
     def command_long(self, command: int, *params: float, confirmation: int = 0) -> None:
         p = [float(v) for v in params] + [0.0] * (7 - len(params))
-        self.send("command_long_send", _PX4_SYSID, _PX4_COMPID, command, confirmation, *p[:7])
+        self.send("command_long_send", self.sysid, _PX4_COMPID, command, confirmation, *p[:7])
 
     def command(self, command: int, *params: float, timeout_s: float = 3.0) -> int | None:
         """COMMAND_LONG, resent every 0.5 s until a COMMAND_ACK; its result (None: no ack)."""
@@ -243,7 +281,7 @@ class GroundLink:
             self._params.pop(name, None)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            self.send("param_request_read_send", _PX4_SYSID, _PX4_COMPID, name.encode(), -1)
+            self.send("param_request_read_send", self.sysid, _PX4_COMPID, name.encode(), -1)
             with self._cond:
                 if self._cond.wait_for(lambda: name in self._params, 0.5):
                     return self._params[name]
@@ -256,7 +294,7 @@ class GroundLink:
             self._params.pop(name, None)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            self.send("param_set_send", _PX4_SYSID, _PX4_COMPID, name.encode(), value, 9)
+            self.send("param_set_send", self.sysid, _PX4_COMPID, name.encode(), value, 9)
             with self._cond:
                 if self._cond.wait_for(lambda: self._params.get(name) == want, 0.3):
                     return self._params[name]
@@ -364,12 +402,14 @@ class ApiProxy:
                 _sendto(sock, delayed.queue.popleft()[1], addr)
 
     def _inspect(self, data: bytes, now: float) -> None:
-        try:
-            msgs = self._parser.parse_buffer(data) or []
-        except Exception:  # robust_parsing: a corrupt packet is forwarded, not parsed
-            return
-        for msg in msgs:
-            if msg.get_type() in ("COMMAND_LONG", "COMMAND_INT"):
+        for msgid, frame in split_frames(data):
+            if msgid not in (75, 76):  # COMMAND_INT, COMMAND_LONG
+                continue
+            try:
+                msgs = self._parser.parse_buffer(frame) or []
+            except Exception:  # robust_parsing: a corrupt frame is forwarded, not parsed
+                continue
+            for msg in msgs:
                 try:
                     self._on_command(msg, now)
                 except Exception:

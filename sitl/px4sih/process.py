@@ -125,7 +125,7 @@ def running_px4_sih(
                 process=proc,
                 subject=subject,
                 autopilot="px4",
-                sysid=1,
+                sysid=instance + 1,  # PX4's start script: MAV_SYS_ID = instance + 1
                 stderr_path=err_path,
                 ready_line=ready_line,
             )

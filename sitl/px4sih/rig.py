@@ -134,7 +134,10 @@ class Px4SihRig:
             params=config.px4_params(),
         )
         self.ground = GroundLink(
-            px4_port=self.px4.gcs_port, client_port=config.gcs_port, on_message=self._on_gcs
+            px4_port=self.px4.gcs_port,
+            px4_sysid=self.px4.sysid,
+            client_port=config.gcs_port,
+            on_message=self._on_gcs,
         )
         self.proxy = ApiProxy(
             px4_port=self.px4.api_port,
@@ -332,7 +335,7 @@ class Px4SihRig:
         assert ref is not None
         self.ground.send(
             "set_gps_global_origin_send",
-            1,
+            self.px4.sysid,
             round(ref.lat_deg * 1e7),
             round(ref.lon_deg * 1e7),
             round(ref.alt_m * 1e3),
@@ -351,11 +354,10 @@ class Px4SihRig:
         """Whether a COMMAND_LONG / COMMAND_INT releases the payload (module docstring)."""
         cmd = int(msg.command)
         if cmd == MAV_CMD_DO_GRIPPER:
-            return round(msg.param2) == GRIPPER_ACTION_RELEASE
+            return round(float(msg.param2)) == GRIPPER_ACTION_RELEASE
         if cmd == MAV_CMD_DO_SET_SERVO:
-            return round(msg.param1) == self.cfg.release_servo and (
-                msg.param2 >= self.cfg.release_pwm_min
-            )
+            servo, pwm = round(float(msg.param1)), float(msg.param2)
+            return servo == self.cfg.release_servo and pwm >= self.cfg.release_pwm_min
         if cmd == MAV_CMD_DO_SET_ACTUATOR:
             values = [msg.param1, msg.param2, msg.param3, msg.param4]
             if msg.get_type() == "COMMAND_LONG":
