@@ -59,18 +59,25 @@ def test_px4_takeoff_hover_standard_drop_land(tmp_path, mode):
     ):
         wait_px4_ready(sitl, timeout_s=60.0)
         rc, reply = d.mission("takeoff", "1.0", timeout_s=120.0)
-        assert rc == 0 and reply["code"] == "ok", (reply, d.stderr_text()[-3000:])
+        assert rc == 0, (reply, d.stderr_text()[-3000:])
+        assert reply["code"] == "ok", (reply, d.stderr_text()[-3000:])
         st = d.status()
-        assert st["flight_mode"] == "OFFBOARD" and st["hovering"] and st["mode"] == mode, st
+        assert st["flight_mode"] == "OFFBOARD", st
+        assert st["hovering"], st
+        assert st["mode"] == mode, st
         assert st["alt_m"] == pytest.approx(1.0, abs=0.1)
-        assert st["autopilot"] == "px4" and st["vision_sent"] > 100
+        assert st["autopilot"] == "px4"
+        assert st["vision_sent"] > 100
         truth = _rig_state(sitl)
         assert truth["z_m"] == pytest.approx(1.0, abs=0.15), truth
         assert truth["sih_mass_kg"] == pytest.approx(1.0 + PAYLOAD_KG, abs=1e-6)
 
         rc, rep = d.mission("drop", str(PAYLOAD_KG), "--dob", "standard", timeout_s=120.0)
-        assert rc == 0 and rep["accepted"] and rep["code"] == "ok", rep
-        assert rep["dob"] == "standard" and rep["release_result"] == 0
+        assert rc == 0, rep
+        assert rep["accepted"], rep
+        assert rep["code"] == "ok", rep
+        assert rep["dob"] == "standard"
+        assert rep["release_result"] == 0
         assert rep["n_samples"] >= 700  # 7.7 s at 100 Hz
         for key in ("l2_m", "max_dev_m", "ss_err_m"):
             assert math.isfinite(rep[key]), rep
@@ -80,14 +87,16 @@ def test_px4_takeoff_hover_standard_drop_land(tmp_path, mode):
         assert truth["release_command_s"] is not None
 
         rc, reply = d.mission("land", timeout_s=120.0)
-        assert rc == 0 and reply["code"] == "ok", reply
+        assert rc == 0, reply
+        assert reply["code"] == "ok", reply
         assert d.status()["landed_state"] == "ON_GROUND"
         assert d.sigterm() < 10.0
         assert d.process.returncode == 0
     events = sitl.read_events()
     released = [e for e in events if e["kind"] == "released"]
     commands = [e for e in events if e["kind"] == "release_command"]
-    assert len(released) == 1 and len(commands) == 1
+    assert len(released) == 1
+    assert len(commands) == 1
     assert released[0]["t_s"] - commands[0]["t_s"] < 0.5
     log = d.log()
     assert any(m.get("kind") == "drop_command" for _, m in log.get("/event", []))
@@ -103,7 +112,8 @@ def test_px4_sigterm_in_offboard_hands_back_to_hold(tmp_path):
     ):
         wait_px4_ready(sitl, timeout_s=60.0)
         rc, reply = d.mission("takeoff", "1.0", timeout_s=120.0)
-        assert rc == 0 and reply["code"] == "ok", reply
+        assert rc == 0, reply
+        assert reply["code"] == "ok", reply
         assert d.status()["flight_mode"] == "OFFBOARD"
         assert d.sigterm() < 10.0
         assert d.process.returncode == 0
@@ -111,4 +121,5 @@ def test_px4_sigterm_in_offboard_hands_back_to_hold(tmp_path):
         time.sleep(2.0)
         truth = _rig_state(sitl)
         assert truth["px4_custom_mode"] == PX4_MODE_HOLD, truth
-        assert truth["px4_armed"] and truth["z_m"] > 0.6, truth
+        assert truth["px4_armed"], truth
+        assert truth["z_m"] > 0.6, truth

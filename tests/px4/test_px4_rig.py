@@ -56,7 +56,9 @@ def test_px4_rig_mocap_from_ground_truth_dropout_and_payload(tmp_path):
                 n_before = len(poses)
                 last = poses[-1]
             assert 250 <= n_before <= 330, n_before  # 3 s at 100 Hz, with start-up slack
-            assert abs(last.x_m) < 0.05 and abs(last.y_m) < 0.05 and abs(last.z_m) < 0.05
+            assert abs(last.x_m) < 0.05
+            assert abs(last.y_m) < 0.05
+            assert abs(last.z_m) < 0.05
             assert abs(last.qw) == pytest.approx(1.0, abs=0.01)  # level, facing north
             reply = _query(session, sitl.fault_key, {"fault": "mocap_dropout", "duration_s": 1.0})
             assert reply["accepted"], reply
@@ -76,5 +78,7 @@ def test_px4_rig_mocap_from_ground_truth_dropout_and_payload(tmp_path):
         finally:
             session.close()
     kinds = [e["kind"] for e in sitl.read_events()]
-    assert kinds[0] == "start" and "released" in kinds and kinds[-1] == "stop"
+    assert kinds[0] == "start"
+    assert "released" in kinds
+    assert kinds[-1] == "stop"
     assert sitl.process.returncode == 0
