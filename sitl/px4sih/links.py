@@ -44,6 +44,7 @@ _PX4_COMPID = 1
 _GCS_SYSID = 255
 _GCS_COMPID = 190
 MAV_SYS_STATUS_PREARM_CHECK = 0x10000000
+_INT_PARAM_TYPES = frozenset({1, 2, 3, 4, 5, 6})  # MAV_PARAM_TYPE_UINT8 .. INT32
 MSG_ID_HIL_STATE_QUATERNION = 115
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 
@@ -219,8 +220,11 @@ class GroundLink:
         if kind == "HIL_STATE_QUATERNION":
             self.truth_count += 1
         elif kind == "PARAM_VALUE":
+            value = float(msg.param_value)
+            if msg.param_type in _INT_PARAM_TYPES:  # PX4 sends an integer's bytes as a float
+                value = float(struct.unpack("<i", struct.pack("<f", value))[0])
             with self._cond:
-                self._params[str(msg.param_id).rstrip("\x00")] = float(msg.param_value)
+                self._params[str(msg.param_id).rstrip("\x00")] = value
                 self._cond.notify_all()
         elif kind == "COMMAND_ACK":
             with self._cond:
