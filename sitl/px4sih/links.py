@@ -56,8 +56,8 @@ def _codec(sysid: int, compid: int) -> Any:
 
 
 #: Messages the ground link decodes; the rest of PX4's GCS streams are only forwarded.
-_GROUND_WANTED = frozenset({0, 1, 22, 32, 77, 115, 253})  # HEARTBEAT SYS_STATUS PARAM_VALUE
-# LOCAL_POSITION_NED COMMAND_ACK HIL_STATE_QUATERNION STATUSTEXT
+_GROUND_WANTED = frozenset({0, 1, 22, 32, 49, 77, 115, 253})  # HEARTBEAT SYS_STATUS
+# PARAM_VALUE LOCAL_POSITION_NED GPS_GLOBAL_ORIGIN COMMAND_ACK HIL_STATE_QUATERNION STATUSTEXT
 
 
 def split_frames(data: bytes) -> list[tuple[int, bytes]]:
@@ -159,6 +159,7 @@ class GroundLink:
         self.local_position_mono_s = math.nan
         self.local_position_z_ned_m = math.nan
         self.truth_count = 0
+        self.origin_reported = False
         self.statustext: deque[str] = deque(maxlen=50)
 
     @property
@@ -236,6 +237,8 @@ class GroundLink:
             self.armed = bool(msg.base_mode & 128)
             self.custom_mode = int(msg.custom_mode)
             self.heartbeat_mono_s = t_mono
+        elif kind == "GPS_GLOBAL_ORIGIN":
+            self.origin_reported = True
         elif kind == "LOCAL_POSITION_NED":
             self.local_position_mono_s = t_mono
             self.local_position_z_ned_m = float(msg.z)

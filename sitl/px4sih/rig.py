@@ -343,11 +343,14 @@ class Px4SihRig:
         )
 
     def _origin_loop(self) -> None:
-        # EKF2 takes the origin once it runs; resent for a while so a late EKF start gets it
-        for _ in range(20):
+        # Resent every second until PX4 streams GPS_GLOBAL_ORIGIN (it has one), then never
+        # again: EKF2 takes every SET_GPS_GLOBAL_ORIGIN as a new NED origin, also in flight.
+        while not self.ground.origin_reported:
             if self._stop.wait(1.0):
                 return
-            self._set_origin()
+            if not self.ground.origin_reported:
+                self._set_origin()
+        self.event("origin_set")
 
     # ---------------------------------------------------------------- payload
     def is_release(self, msg: Any) -> bool:
