@@ -96,9 +96,8 @@ def fly(args: argparse.Namespace, sitl_dir: Path, work: Path) -> dict[str, Any]:
             raise RuntimeError("PX4 refused the take-off")
         rig.event("takeoff", alt_m=args.alt_m)
 
-        def holding() -> bool:
-            s = rig.latest_truth()
-            return g.custom_mode == PX4_MODE_HOLD and s is not None and s.z_m > args.alt_m - 0.2
+        def holding() -> bool:  # on PX4's own estimate: with gps it is off the truth
+            return g.custom_mode == PX4_MODE_HOLD and -g.local_position_z_ned_m > args.alt_m - 0.2
 
         _wait(holding, 60.0, "Hold at the take-off altitude")
         t_hold = time.monotonic()

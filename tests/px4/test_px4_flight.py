@@ -123,3 +123,29 @@ def test_px4_sigterm_in_offboard_hands_back_to_hold(tmp_path):
         assert truth["px4_custom_mode"] == PX4_MODE_HOLD, truth
         assert truth["px4_armed"], truth
         assert truth["z_m"] > 0.6, truth
+
+
+def test_px4_mocap_dropout_failsafe_hands_back(tmp_path):
+    """A 1 s mocap dropout (the rig withholds the poses) while hovering in offboard: the
+    daemon's stale-mocap failsafe hands control back to PX4, which holds the vehicle."""
+    _attach(tmp_path, PAYLOAD_KG)
+    with (
+        running_px4_sih(payload_kg=PAYLOAD_KG) as sitl,
+        running_daemon(sitl, tmp_path / "d", mode="thrust", extra=_HOVER) as d,
+    ):
+        wait_px4_ready(sitl, timeout_s=60.0)
+        rc, reply = d.mission("takeoff", "1.0", timeout_s=120.0)
+        assert rc == 0, reply
+        assert reply["code"] == "ok", reply
+        assert d.fault({"fault": "mocap_dropout", "duration_s": 1.0})["accepted"]
+        time.sleep(2.0)
+        st = d.status()
+        assert st["failsafe"] == "stale_mocap", st
+        assert not st["controlling"], st
+        truth = _rig_state(sitl)
+        assert truth["px4_custom_mode"] == PX4_MODE_HOLD, truth
+        assert truth["px4_armed"], truth
+        assert truth["z_m"] > 0.6, truth
+        rc, rep = d.mission("drop", str(PAYLOAD_KG), "--dob", "standard", timeout_s=60.0)
+        assert not rep["accepted"], rep  # no drop while the failsafe holds
+        assert truth["sih_mass_kg"] == pytest.approx(1.0 + PAYLOAD_KG, abs=1e-6)
