@@ -331,6 +331,10 @@ class Px4SihRig:
         )  # fmt: skip
 
     def _set_origin(self) -> None:
+        # SIH's latitude and longitude, but altitude 0 m: with vision as its height reference
+        # EKF2 put its local z the origin's altitude below the vision frame (SIH_LOC_H0,
+        # 489.4 m, measured: LOCAL_POSITION_NED z = 489.4 m on the ground), so a position
+        # setpoint in the mocap frame sent the vehicle up at MPC_Z_VEL_MAX_UP.
         ref = self._ref
         assert ref is not None
         self.ground.send(
@@ -338,7 +342,7 @@ class Px4SihRig:
             self.px4.sysid,
             round(ref.lat_deg * 1e7),
             round(ref.lon_deg * 1e7),
-            round(ref.alt_m * 1e3),
+            0,  # mm: see _set_origin's comment
             time.time_ns() // 1000,
         )
 
