@@ -104,7 +104,9 @@ def test_px4_takeoff_hover_standard_drop_land(tmp_path, mode):
 
 def test_px4_sigterm_in_offboard_hands_back_to_hold(tmp_path):
     """SIGTERM of the daemon hovering in offboard: it exits promptly and PX4 holds the
-    vehicle in the air (Hold), not a crash or a fall."""
+    vehicle in the air (Hold). With the vision estimator PX4 navigates on the mocap the
+    daemon forwarded: some 4 s later its EKF has no position and PX4 lands blind (its
+    failsafe), which this test does not wait for."""
     _attach(tmp_path, PAYLOAD_KG)
     with (
         running_px4_sih(payload_kg=PAYLOAD_KG) as sitl,
