@@ -31,7 +31,8 @@ def release_peak(truth_log: Path, events: Path, window_s: float = 7.7) -> dict[s
     mean z over the second before it (m); ``t_peak_s``: when, s after the command;
     ``truth_max_dev_m``: max |z − that mean| over the window (m); ``mass_change_after_s``:
     command to PX4's SIH_MASS echo (s); ``pre_release_z_sd_m``: SD of z over the second before
-    (m). Empty if no release was logged or the trace does not cover it."""
+    (m); ``peak_rise_4s_m`` / ``t_peak_4s_s``: the same over the first 4 s only. Empty if no
+    release was logged or the trace does not cover it."""
     release = confirmed = None
     for line in events.read_text(encoding="utf-8").splitlines():
         ev = json.loads(line)
@@ -52,7 +53,11 @@ def release_peak(truth_log: Path, events: Path, window_s: float = 7.7) -> dict[s
         return {}
     z0 = float(z[before].mean())
     i = int(np.argmax(np.where(after, z, -np.inf)))
+    early = after & (t <= 4.0)  # the first rise, before a slow estimate drift can win
+    j = int(np.argmax(np.where(early, z, -np.inf)))
     return {
+        "peak_rise_4s_m": float(z[j] - z0),
+        "t_peak_4s_s": float(t[j]),
         "peak_rise_m": float(z[i] - z0),
         "t_peak_s": float(t[i]),
         "truth_max_dev_m": float(np.abs(z[after] - z0).max()),
