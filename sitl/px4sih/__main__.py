@@ -33,7 +33,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
 
-from companion.zenoh_session import DEFAULT_SITL_ZENOH_ENDPOINT
+from companion.wire.session import DEFAULT_SITL_ZENOH_ENDPOINT
 from sitl.px4sih.launcher import PX4_SITL_DIR_ENV, Px4StartError, px4_sitl_dir
 from sitl.px4sih.rig import Px4SihRig, RigConfig
 

@@ -148,7 +148,7 @@ def query_state(session: Any, handle: SitlHandle, timeout_s: float = 5.0) -> dic
 def wait_px4_ready(handle: SitlHandle, *, timeout_s: float = 60.0) -> dict[str, Any]:
     """Wait until the rig reports ``px4_ready`` (pre-arm checks pass, local position); the
     state then. Raises :class:`TimeoutError` with the last state otherwise."""
-    from companion.zenoh_session import open_session
+    from companion.wire.session import open_session
 
     session = open_session(connect=[handle.zenoh_endpoint])
     try:

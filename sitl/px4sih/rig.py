@@ -8,7 +8,7 @@ Composition (one process, a few threads):
   ground truth (HIL_STATE_QUATERNION, raised to ``truth_rate_hz``), parameters, pre-arm state;
 - mocap: a thread that every ``1/mocap_rate_hz`` takes the newest truth sample that is at
   least ``mocap_latency_s`` old, adds Gaussian position noise (``mocap_noise_m``, seeded) and
-  publishes it as a :mod:`companion.pose` record on ``vicon/<subject>/pose`` through
+  publishes it as a :mod:`companion.wire.pose` record on ``vicon/<subject>/pose`` through
   :class:`sitl.mocap_publisher.MocapPublisher` (so ``mocap_dropout`` and ``malformed_poses``
   act as in the built-in SITL). ``t_us`` is the truth sample's arrival time (the capture);
 - :class:`~sitl.px4sih.links.ApiProxy`: the client's (daemon's) API link to PX4, through which
@@ -46,8 +46,8 @@ from typing import IO, Any, Literal
 
 import zenoh
 
-from companion.pose import Pose
-from companion.zenoh_session import open_session
+from companion.wire.pose import Pose
+from companion.wire.session import open_session
 from sitl.faults import FaultInjector, dump_reply
 from sitl.mocap_publisher import MocapPublisher
 from sitl.px4sih.launcher import Px4Process

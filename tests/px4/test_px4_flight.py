@@ -14,7 +14,7 @@ import pytest
 from daemon_process import running_daemon
 
 from companion.daemon.state_store import StateStore
-from companion.zenoh_session import open_session
+from companion.wire.session import open_session
 from sitl.px4sih import px4_sitl_dir, query_state, running_px4_sih, wait_px4_ready
 
 pytestmark = [

@@ -11,8 +11,8 @@ import time
 
 import pytest
 
-from companion.pose import decode_pose
-from companion.zenoh_session import open_session
+from companion.wire.pose import decode_pose
+from companion.wire.session import open_session
 from sitl.px4sih import px4_sitl_dir, query_state, running_px4_sih
 
 pytestmark = [
