@@ -70,7 +70,7 @@ _PX4: tuple[tuple[str, float, int, float, float], ...] = (
     ("COM_DISARM_PRFLT", 10.0, _R, -1.0, 20.0),  # s, < 0 disables
     ("COM_SPOOLUP_TIME", 1.0, _R, 0.0, 30.0),  # s
     ("LNDMC_TRIG_TIME", 1.0, _R, 0.1, 10.0),  # s
-    ("PD_GRIPPER_EN", 1, _I, 0.0, 1.0),  # PX4 default 0; set up as docs/deployment.md says
+    ("PD_GRIPPER_TYPE", 0, _I, -1.0, 0.0),  # -1 undefined, 0 servo (PX4 v1.16 default 0)
     ("PD_GRIPPER_TYPE", 0, _I, -1.0, 0.0),  # 0 = servo
     ("PD_GRIPPER_TO", 1.0, _R, 0.0, 60.0),  # s
     # EKF2 set up for mocap as docs/deployment.md says (PX4 defaults in the comments). The
@@ -221,8 +221,8 @@ def apply_assignments(params: ParamStore, assignments: Sequence[str]) -> list[st
     >>> p = ParamStore.px4()
     >>> apply_assignments(p, ["EKF2_EV_CTRL=0", "COM_OF_LOSS_T=10"]), p.get("COM_OF_LOSS_T")
     ([], 10.0)
-    >>> apply_assignments(p, ["NOPE=1", "PD_GRIPPER_EN", "MPC_Z_P=x"])
-    ['NOPE=1: unknown parameter', 'PD_GRIPPER_EN: expected NAME=VALUE',
+    >>> apply_assignments(p, ["NOPE=1", "PD_GRIPPER_TYPE", "MPC_Z_P=x"])
+    ['NOPE=1: unknown parameter', 'PD_GRIPPER_TYPE: expected NAME=VALUE',
      "MPC_Z_P=x: 'x' is not a number"]
     """
     errors = []

@@ -211,7 +211,7 @@ class Px4Autopilot(AutopilotCore):
 
     def _cmd_gripper(self, prm: list[float]) -> int:
         action = prm[1]
-        if self.params.get("PD_GRIPPER_EN") < 0.5:
+        if self.params.get("PD_GRIPPER_TYPE") < 0:
             return mav.MAV_RESULT_UNSUPPORTED
         if not math.isfinite(action) or action not in (0.0, 1.0):
             return mav.MAV_RESULT_DENIED

@@ -24,7 +24,7 @@ PX4_OK: dict[str, float] = {
     "EKF2_HGT_REF": 3,
     "COM_OF_LOSS_T": 1.0,
     "COM_OBL_RC_ACT": 5,
-    "PD_GRIPPER_EN": 1,
+    "PD_GRIPPER_TYPE": 0,
     "PD_GRIPPER_TO": 1.0,
 }
 AP_OK: dict[str, float] = {
@@ -150,17 +150,17 @@ def test_px4_offboard_loss_action_noted(action: int, severity: Severity) -> None
 
 
 def test_px4_gripper_disabled_is_an_error() -> None:
-    """Gripper release with PD_GRIPPER_EN = 0: error naming PD_GRIPPER_EN = 1."""
-    f = _only(_px4({**PX4_OK, "PD_GRIPPER_EN": 0}), Severity.ERROR)
-    assert (f.parameter, f.value) == ("PD_GRIPPER_EN", 0)
-    assert "Set PD_GRIPPER_EN to 1" in f.message
+    """Gripper release with PD_GRIPPER_TYPE = -1 (undefined): error naming PD_GRIPPER_TYPE = 0."""
+    f = _only(_px4({**PX4_OK, "PD_GRIPPER_TYPE": -1}), Severity.ERROR)
+    assert (f.parameter, f.value) == ("PD_GRIPPER_TYPE", -1)
+    assert "Set PD_GRIPPER_TYPE to 0" in f.message
 
 
 def test_px4_gripper_not_needed_for_actuator_release() -> None:
-    """Actuator release: PD_GRIPPER_EN is neither read nor checked."""
+    """Actuator release: PD_GRIPPER_TYPE is neither read nor checked."""
     cfg = _cfg(payload={"release": {"method": "actuator"}})
-    assert not has_errors(_px4({**PX4_OK, "PD_GRIPPER_EN": 0}, cfg))
-    assert "PD_GRIPPER_EN" not in {s.name for s in required_params("px4", cfg)}
+    assert not has_errors(_px4({**PX4_OK, "PD_GRIPPER_TYPE": -1}, cfg))
+    assert "PD_GRIPPER_TYPE" not in {s.name for s in required_params("px4", cfg)}
 
 
 def test_px4_gripper_timeout_longer_than_ack_wait_warns() -> None:

@@ -36,19 +36,19 @@ def _errors_by_parameter(findings: list[preflight.Finding]) -> dict[str, str]:
 
 
 def test_preflight_px4_sitl_wrong_parameters_are_reported() -> None:
-    """EKF2_EV_CTRL=0, PD_GRIPPER_EN=0 and COM_OF_LOSS_T=10 each give an error saying what
+    """EKF2_EV_CTRL=0, PD_GRIPPER_TYPE=-1 and COM_OF_LOSS_T=10 each give an error saying what
     to set; takeoff must be refused."""
-    args = ("--param", "EKF2_EV_CTRL=0", "--param", "PD_GRIPPER_EN=0",
+    args = ("--param", "EKF2_EV_CTRL=0", "--param", "PD_GRIPPER_TYPE=-1",
             "--param", "COM_OF_LOSS_T=10")
     with running_sitl(autopilot="px4", extra_args=args) as sitl:
         params, found = asyncio.run(_connect_findings(_config(sitl)))
     assert params["EKF2_EV_CTRL"] == 0
     assert params["COM_OF_LOSS_T"] == 10.0
     errors = _errors_by_parameter(found)
-    assert set(errors) == {"EKF2_EV_CTRL", "PD_GRIPPER_EN", "COM_OF_LOSS_T"}, \
+    assert set(errors) == {"EKF2_EV_CTRL", "PD_GRIPPER_TYPE", "COM_OF_LOSS_T"}, \
         preflight.format_findings(found)
     assert "Set EKF2_EV_CTRL to 11" in errors["EKF2_EV_CTRL"]
-    assert "Set PD_GRIPPER_EN to 1" in errors["PD_GRIPPER_EN"]
+    assert "Set PD_GRIPPER_TYPE to 0" in errors["PD_GRIPPER_TYPE"]
     assert "Set COM_OF_LOSS_T to at most 1.2 s" in errors["COM_OF_LOSS_T"]
     assert preflight.has_errors(found)
 

@@ -34,7 +34,7 @@ _PARAMS: dict[str, tuple[float, int]] = {
     "EKF2_HGT_REF": (3, mavlink.MAV_PARAM_TYPE_INT32),
     "COM_OF_LOSS_T": (1.0, mavlink.MAV_PARAM_TYPE_REAL32),
     "COM_OBL_RC_ACT": (5, mavlink.MAV_PARAM_TYPE_INT32),
-    "PD_GRIPPER_EN": (1, mavlink.MAV_PARAM_TYPE_INT32),
+    "PD_GRIPPER_TYPE": (0, mavlink.MAV_PARAM_TYPE_INT32),
     "PD_GRIPPER_TO": (1.0, mavlink.MAV_PARAM_TYPE_REAL32),
 }
 #: The fake's clock starts far from the Unix epoch, as PX4's boot clock does.
@@ -212,7 +212,7 @@ async def test_vehicle_link_reads_the_preflight_parameters(port: int) -> None:
         async with VehicleLink(config=_config(port)) as link:
             assert link.params == {
                 "EKF2_EV_CTRL": 11.0, "EKF2_HGT_REF": 3.0, "COM_OF_LOSS_T": 1.0,
-                "COM_OBL_RC_ACT": 5.0, "PD_GRIPPER_EN": 1.0, "PD_GRIPPER_TO": 1.0,
+                "COM_OBL_RC_ACT": 5.0, "PD_GRIPPER_TYPE": 0.0, "PD_GRIPPER_TO": 1.0,
             }
             assert link.params_unread == {}
             assert link.hover_thrust == pytest.approx(0.45)

@@ -17,7 +17,7 @@ Each finding's message says what to set. What the rules check and why is in
 >>> from companion.config import CompanionConfig
 >>> cfg = CompanionConfig()
 >>> ok = {"EKF2_EV_CTRL": 11, "EKF2_HGT_REF": 3, "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5,
-...       "PD_GRIPPER_EN": 1, "PD_GRIPPER_TO": 1.0}
+...       "PD_GRIPPER_TYPE": 0, "PD_GRIPPER_TO": 1.0}
 >>> [f.severity.value for f in check_connect(autopilot="px4", params=ok, config=cfg)]
 ['info']
 >>> bad = dict(ok, EKF2_EV_CTRL=0)
@@ -257,19 +257,22 @@ def _px4_release(ctx: PreflightContext, p: Params) -> list[Finding]:
         return [Finding(
             Severity.ERROR, "payload.release.method", None, "gripper or actuator",
             "PX4 does not act on MAV_CMD_DO_SET_SERVO: set payload.release.method to "
-            '"gripper" (PD_GRIPPER_EN = 1) or "actuator" (an output function "Peripheral via '
+            '"gripper" (PD_GRIPPER_TYPE = 0) or "actuator" (an output function "Peripheral via '
             'Actuator Set n")',
         )]
     if ctx.release_method != "gripper":
         return []
-    en = p.get("PD_GRIPPER_EN")
-    if en is None:
-        return [_missing("PD_GRIPPER_EN", "1", "payload.release.method is gripper")]
-    if en != 1:
+    # PX4 v1.16's payload_deliverer has PD_GRIPPER_TYPE (-1 undefined, 0 servo) and
+    # PD_GRIPPER_TO (src/modules/payload_deliverer/module.yaml); there is no PD_GRIPPER_EN.
+    kind = p.get("PD_GRIPPER_TYPE")
+    if kind is None:
+        return [_missing("PD_GRIPPER_TYPE", "0", "payload.release.method is gripper")]
+    if kind < 0:
         return [Finding(
-            Severity.ERROR, "PD_GRIPPER_EN", en, "1",
-            f"PD_GRIPPER_EN = {en:g}: PX4 refuses MAV_CMD_DO_GRIPPER, so the payload cannot be "
-            "released. Set PD_GRIPPER_EN to 1 (and PD_GRIPPER_TYPE to the gripper) and reboot",
+            Severity.ERROR, "PD_GRIPPER_TYPE", kind, "0",
+            f"PD_GRIPPER_TYPE = {kind:g} (undefined): PX4's payload deliverer has no gripper, so "
+            "the payload cannot be released. Set PD_GRIPPER_TYPE to 0 (servo), give the "
+            "gripper's output the function Gripper, and reboot",
         )]
     to = p.get("PD_GRIPPER_TO")
     if to is not None and to >= ctx.release_ack_timeout_s:
@@ -390,7 +393,7 @@ def required_params(autopilot: str, config: CompanionConfig) -> tuple[ParamSpec,
             ParamSpec("COM_OBL_RC_ACT", True),
         ]
         if ctx.release_method == "gripper":
-            specs += [ParamSpec("PD_GRIPPER_EN", True), ParamSpec("PD_GRIPPER_TO", False)]
+            specs += [ParamSpec("PD_GRIPPER_TYPE", True), ParamSpec("PD_GRIPPER_TO", False)]
         return tuple(specs)
     if autopilot == "ardupilot":
         specs = []
