@@ -12,6 +12,15 @@ ramped to the target altitude, then ``HOLD`` there), ``LAND`` (descend at the la
 xy), ``OFFBOARD`` (external attitude/thrust or position setpoints), ``LEVEL_HOVER`` (level
 attitude, altitude held: ArduPilot's GUIDED timeout).
 
+Opt-in parts (plant config): with ``estimator = "height_filter"`` the controller, the hold and
+take-off references and the hover-thrust estimator see :class:`sitl.estimator.HeightEstimator`'s
+height, vertical velocity and acceleration instead of the plant's; with
+``autopilot_chain = "px4"`` the chain follows PX4 v1.16 more closely: the hover-thrust estimate
+is used (MPC_USE_HTE = 1) and each change of it is handed over to the vertical integrator so the
+thrust does not jump (PositionControl::updateHoverThrust), and the D term uses the derivative of
+the velocity estimate low-passed at MPC_VELD_LP. With the rigid-body plant the attitude and rate
+loops (:mod:`sitl.attitude_control`) take their gains from the MC_* parameters.
+
 Times are the simulation clock in seconds.
 """
 
@@ -23,6 +32,8 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from sitl import mav
+from sitl.attitude_control import RateGains
+from sitl.estimator import HeightEstimator
 from sitl.hover_thrust import HoverThrustEstimator
 from sitl.params import ParamStore
 from sitl.plant import QuadPlant
@@ -92,6 +103,16 @@ class AutopilotCore:
         self._param_version = params.version
         self.hte = HoverThrustEstimator(hover_init=self.hover_param())
         self._released_reported = False
+        cfg = plant.cfg
+        self.estimator = HeightEstimator(cfg) if cfg.estimator == "height_filter" else None
+        self.px4_chain = cfg.autopilot_chain == "px4"
+        if self.px4_chain:
+            self.hte.px4_v116 = True
+        self._hover_prev: float | None = None
+        self._vel_prev: Vec3 | None = None
+        self._acc_lp: list[float] = [0.0, 0.0, 0.0]
+        if plant.rigid:
+            plant.inner.set_gains(self.rate_gains())
 
     # ----------------------------------------------------------------- flavour hooks
     def gains(self) -> PositionGains:
@@ -116,6 +137,11 @@ class AutopilotCore:
     def flavour_tick(self, now_s: float) -> None:
         """Flavour-specific periodic checks (offboard loss, hover learning, auto-disarm)."""
 
+    def rate_gains(self) -> RateGains:
+        """Attitude/rate controller gains (rigid-body plant); PX4 defaults unless a flavour
+        maps its own parameters."""
+        return RateGains.px4_default()
+
     def attitude_setpoint_output(self) -> tuple[float, float, float, float]:
         """Attitude (rad) and thrust (0..1) for an ATTITUDE setpoint in OFFBOARD."""
         self.controller.reset()
@@ -131,6 +157,21 @@ class AutopilotCore:
         """Append an event dict ``{"time_s", "kind", ...}``."""
         self.events.append({"time_s": round(self.now_s, 6), "kind": kind, **fields})
 
+    def nav_position(self) -> Vec3:
+        """Position the autopilot believes (NED, m): the plant's, or with the estimator its
+        height."""
+        p = self.plant
+        if self.estimator is None:
+            return (p.x_m, p.y_m, p.z_m)
+        return (p.x_m, p.y_m, self.estimator.z_m)
+
+    def nav_velocity(self) -> Vec3:
+        """Velocity the autopilot believes (NED, m/s)."""
+        p = self.plant
+        if self.estimator is None:
+            return (p.vx_m_s, p.vy_m_s, p.vz_m_s)
+        return (p.vx_m_s, p.vy_m_s, self.estimator.vz_out_m_s)
+
     def hover_thrust(self) -> float:
         """Hover thrust the controller uses (parameter, or the estimate when enabled)."""
         if self.use_hover_estimator and self.hte.valid:
@@ -141,7 +182,7 @@ class AutopilotCore:
         """Switch mode name and behaviour, logging a ``mode`` event on change."""
         if behaviour in (Behaviour.HOLD, Behaviour.LEVEL_HOVER) and self.behaviour != behaviour:
             p = self.plant
-            self.hold_sp = (p.x_m, p.y_m, p.z_m)
+            self.hold_sp = self.nav_position()
             self.yaw_sp = p.yaw_rad
         if behaviour == Behaviour.TAKEOFF:
             self.takeoff_started_s = None
@@ -172,11 +213,12 @@ class AutopilotCore:
     def start_takeoff(self, alt_m: float) -> None:
         """Begin (or re-target) a takeoff to ``alt_m`` above home."""
         p = self.plant
+        x, y, z = self.nav_position()
         self.takeoff_target_z = -alt_m
-        self.takeoff_ref_z = p.z_m
+        self.takeoff_ref_z = z
         self.takeoff_ref_v = 0.0
         self.takeoff_started_s = None
-        self.hold_sp = (p.x_m, p.y_m, -alt_m)
+        self.hold_sp = (x, y, -alt_m)
         self.yaw_sp = p.yaw_rad
 
     def schedule_release(self, source: str) -> None:
@@ -194,6 +236,11 @@ class AutopilotCore:
         if self.params.version != self._param_version:
             self._param_version = self.params.version
             self.controller.gains = self.gains()
+            if p.rigid:
+                p.inner.set_gains(self.rate_gains())
+        if self.estimator is not None:
+            self.estimator.update(time_s=now, z_true_m=p.z_m, az_true_m_s2=p.az_m_s2,
+                                  dt_s=self.dt_s, vz_true_m_s=p.vz_m_s)
         self._land_detector(now)
         self.flavour_tick(now)
         for due, cmd, res in list(self.pending_acks):
@@ -233,7 +280,7 @@ class AutopilotCore:
         if not self.armed or (self.landed and b not in (Behaviour.TAKEOFF, Behaviour.OFFBOARD)):
             self.controller.reset()
             if self.landed and b in (Behaviour.HOLD, Behaviour.LEVEL_HOVER):
-                self.hold_sp = (p.x_m, p.y_m, p.z_m)
+                self.hold_sp = self.nav_position()
             return 0.0, 0.0, p.yaw_rad, 0.0
         pos_sp, vel_ff, acc_ff = self.hold_sp, (0.0, 0.0, 0.0), _NAN3
         yaw_sp = self.yaw_sp
@@ -257,22 +304,47 @@ class AutopilotCore:
                 if math.isfinite(self.pos_sp_yaw):
                     self.yaw_sp = yaw_sp = self.pos_sp_yaw
         hover = self.hover_thrust()
-        pos = (p.x_m, p.y_m, p.z_m)
-        vel = (p.vx_m_s, p.vy_m_s, p.vz_m_s)
-        acc = (p.ax_m_s2, p.ay_m_s2, p.az_m_s2)
+        if self.estimator is None and not self.px4_chain:
+            pos = (p.x_m, p.y_m, p.z_m)
+            vel = (p.vx_m_s, p.vy_m_s, p.vz_m_s)
+            acc = (p.ax_m_s2, p.ay_m_s2, p.az_m_s2)
+            acc_up = -p.az_m_s2
+        else:
+            pos, vel = self.nav_position(), self.nav_velocity()
+            acc = self._velocity_derivative(vel) if self.px4_chain else (
+                p.ax_m_s2, p.ay_m_s2, p.az_m_s2)
+            acc_up = -(self.estimator.az_m_s2 if self.estimator is not None else p.az_m_s2)
+        if self.px4_chain:
+            if self._hover_prev is not None and hover != self._hover_prev:
+                self.controller.handover_hover_thrust(self._hover_prev, hover)
+            self._hover_prev = hover
         out_c = self.controller.update(pos=pos, vel=vel, acc=acc, pos_sp=pos_sp, vel_ff=vel_ff,
                                        acc_ff=acc_ff, yaw_sp=yaw_sp, hover_thrust=hover,
                                        dt_s=self.dt_s)
         if not self.landed and not p.in_contact:
-            self.hte.update(acc_up_m_s2=-p.az_m_s2, thrust_up_norm=-self.controller.thr_sp[2],
+            self.hte.update(acc_up_m_s2=acc_up, thrust_up_norm=-self.controller.thr_sp[2],
                             dt_s=self.dt_s)
         return out_c.roll_rad, out_c.pitch_rad, out_c.yaw_rad, out_c.thrust_norm
+
+    def _velocity_derivative(self, vel: Vec3) -> Vec3:
+        """PX4: the D term's acceleration is the velocity's difference low-passed at
+        MPC_VELD_LP (first order here)."""
+        prev = self._vel_prev
+        self._vel_prev = vel
+        if prev is None:
+            return (0.0, 0.0, 0.0)
+        cutoff = self.params.get("MPC_VELD_LP") if "MPC_VELD_LP" in self.params else 5.0
+        a = 1.0 if cutoff <= 0.0 else 1.0 - math.exp(-2.0 * math.pi * cutoff * self.dt_s)
+        lp = self._acc_lp
+        for i in range(3):
+            lp[i] += ((vel[i] - prev[i]) / self.dt_s - lp[i]) * a
+        return (lp[0], lp[1], lp[2])
 
     def _takeoff_reference(self, now: float) -> tuple[Vec3, Vec3] | None:
         """Ramped vertical reference; ``None`` while the motors spool up."""
         if self.takeoff_started_s is None:
             self.takeoff_started_s = max(now, self.armed_at_s)
-            self.takeoff_ref_z = min(self.plant.z_m, 0.0)
+            self.takeoff_ref_z = min(self.nav_position()[2], 0.0)
         elapsed = now - self.takeoff_started_s
         spool = self._spoolup_time_s() if self.landed else 0.0
         if elapsed < spool:
@@ -380,8 +452,7 @@ class AutopilotCore:
         """NAV_LAND (and a switch to the land mode): descend where the vehicle is."""
         del prm
         if self.behaviour != Behaviour.LAND:
-            p = self.plant
-            self.hold_sp = (p.x_m, p.y_m, p.z_m)
+            self.hold_sp = self.nav_position()
         self.set_mode("land", Behaviour.LAND)
         return mav.MAV_RESULT_ACCEPTED
 

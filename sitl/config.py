@@ -23,16 +23,25 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from companion.errors import ConfigError
 
-__all__ = ["DEFAULT_PLANT_TOML", "GRAVITY_M_S2", "PlantConfig", "load_plant_config"]
+__all__ = [
+    "DEFAULT_PLANT_TOML",
+    "GRAVITY_M_S2",
+    "PRESETS_DIR",
+    "PlantConfig",
+    "load_plant_config",
+    "preset_names",
+    "resolve_plant_path",
+]
 
 GRAVITY_M_S2 = 9.80665
 DEFAULT_PLANT_TOML = Path(__file__).with_name("default_plant.toml")
+PRESETS_DIR = Path(__file__).with_name("presets")
 
 
 class PlantConfig(BaseModel):
@@ -86,6 +95,67 @@ class PlantConfig(BaseModel):
     battery_cells: int = Field(4, ge=1, le=12, description="LiPo cells in series, 1")
     battery_capacity_mah: float = Field(5000.0, gt=0.0, description="battery capacity, mAh")
     seed: int = Field(0, ge=0, description="RNG seed (noise, release jitter)")
+    # --- opt-in models (the defaults keep the first-order plant and the truth-fed autopilot)
+    rotor_thrust_max_n: float = Field(
+        0.0, ge=0.0, description="thrust of one rotor at full command, N (SIH_T_MAX); "
+        "0 = derive the total from thrust_to_weight"
+    )
+    attitude_model: Literal["first_order", "rigid_body"] = Field(
+        "first_order", description="first_order: attitude follows its setpoint with a lag; "
+        "rigid_body: 6-DOF body, four lagged rotors, PX4 attitude P + rate PID + mixer"
+    )
+    inertia_xx_kg_m2: float = Field(0.025, gt=0.0, description="roll inertia (SIH_IXX), kg·m²")
+    inertia_yy_kg_m2: float = Field(0.025, gt=0.0, description="pitch inertia (SIH_IYY), kg·m²")
+    inertia_zz_kg_m2: float = Field(0.030, gt=0.0, description="yaw inertia (SIH_IZZ), kg·m²")
+    arm_length_m: float = Field(
+        0.2, gt=0.0, description="rotor moment arm about roll and pitch (SIH_L_ROLL), m"
+    )
+    rotor_yaw_torque_max_n_m: float = Field(
+        0.1, ge=0.0, description="reaction torque of one rotor at full command (SIH_Q_MAX), N·m"
+    )
+    angular_damping_n_m_s: float = Field(
+        0.025, ge=0.0, description="angular damping (SIH_KDW), N·m per rad/s"
+    )
+    inner_loop_rate_hz: float = Field(
+        400.0, ge=50.0, le=2000.0, description="attitude/rate controller rate (rigid_body), Hz"
+    )
+    gyro_noise_rad_s: float = Field(0.0, ge=0.0, description="gyro noise std-dev, rad/s")
+    estimator: Literal["truth", "height_filter"] = Field(
+        "truth", description="truth: the autopilot sees the plant state; height_filter: it "
+        "sees a complementary filter of accel + noisy, delayed height with a wandering bias"
+    )
+    est_height_rate_hz: float = Field(8.0, gt=0.0, le=1000.0, description="height fixes, Hz")
+    est_height_noise_m: float = Field(0.5, ge=0.0, description="height fix noise std-dev, m")
+    est_height_delay_s: float = Field(0.0, ge=0.0, le=1.0, description="height fix delay, s")
+    est_accel_noise_m_s2: float = Field(0.0, ge=0.0, description="accel noise std-dev, m/s²")
+    est_bandwidth_rad_s: float = Field(
+        1.0, gt=0.0, le=50.0, description="complementary filter crossover, rad/s"
+    )
+    est_output_tau_s: float = Field(
+        0.25, ge=0.0, le=5.0, description="low-pass of the height innovation (EKF2_TAU_POS), s"
+    )
+    est_vel_noise_m_s: float = Field(
+        0.0, ge=0.0, description="velocity fix noise std-dev (with the height fixes), m/s"
+    )
+    est_vel_bandwidth_rad_s: float = Field(
+        0.0, ge=0.0, le=50.0, description="pull of the velocity fixes, rad/s (0 = not used)"
+    )
+    est_bias_std_m: float = Field(
+        0.0, ge=0.0, description="stationary std-dev of the height-fix bias, m"
+    )
+    est_bias_time_s: float = Field(
+        10.0, gt=0.0, description="correlation time of the height-fix bias (Gauss–Markov), s"
+    )
+    est_bias_mean_m: float = Field(
+        0.0, description="mean height-fix bias (estimate − truth, up positive), m"
+    )
+    est_vel_lp_hz: float = Field(
+        0.0, ge=0.0, description="low-pass of the velocity the controller sees, Hz (0 = off)"
+    )
+    autopilot_chain: Literal["simple", "px4"] = Field(
+        "simple", description="px4: hover-thrust estimator on with PX4's integrator hand-over, "
+        "velocity derivative from the estimate (MPC_VELD_LP), HTE fed by the estimate"
+    )
 
     @model_validator(mode="after")
     def _check_consistency(self) -> PlantConfig:
@@ -105,6 +175,8 @@ class PlantConfig(BaseModel):
     @property
     def max_thrust_n(self) -> float:
         """Total thrust of the four rotors at full command, N."""
+        if self.rotor_thrust_max_n > 0.0:
+            return 4.0 * self.rotor_thrust_max_n
         mtow_kg = self.drone_mass_kg + self.payload_capacity_kg
         return self.thrust_to_weight * mtow_kg * GRAVITY_M_S2
 
@@ -120,14 +192,40 @@ def _format_validation_error(exc: ValidationError, source: str) -> str:
     return f"{source}: " + "; ".join(parts)
 
 
+def preset_names() -> list[str]:
+    """Names of the plant presets shipped in ``sitl/presets`` (file stems)."""
+    return sorted(p.stem for p in PRESETS_DIR.glob("*.toml"))
+
+
+def resolve_plant_path(name_or_path: str | Path) -> Path:
+    """A preset name (``px4-sih-quadx``) or a TOML path → the TOML path.
+
+    An existing file wins over a preset of the same name; an unknown name raises
+    :class:`companion.errors.ConfigError` listing the presets.
+    """
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    preset = PRESETS_DIR / f"{name_or_path}.toml"
+    if preset.is_file():
+        return preset
+    raise ConfigError(
+        f"{name_or_path}: no such plant file or preset (presets: {', '.join(preset_names())})"
+    )
+
+
 def load_plant_config(path: Path | None = None) -> PlantConfig:
     """Load a :class:`PlantConfig` from TOML; ``None`` gives the defaults.
+
+    ``path`` may also name a preset in ``sitl/presets`` (see :func:`resolve_plant_path`).
 
     The TOML may hold the keys at top level or under a ``[plant]`` table. Unknown keys and
     invalid values raise :class:`companion.errors.ConfigError` naming the key.
     """
     if path is None:
         return PlantConfig()
+    if not Path(path).is_file() and (PRESETS_DIR / f"{path}.toml").is_file():
+        path = PRESETS_DIR / f"{path}.toml"
     try:
         with path.open("rb") as fh:
             raw: dict[str, Any] = tomllib.load(fh)

@@ -98,6 +98,37 @@ _ARDUPILOT: tuple[tuple[str, float, int, float, float], ...] = (
     ("SYSID_THISMAV", 1, _I, 1.0, 255.0),
 )
 
+# The attitude and rate controller of PX4 v1.16 (mc_att_control, mc_rate_control) and the thrust
+# curve of its mixer; present only when the plant runs the rigid-body model.
+_PX4_RATE_CONTROL: tuple[tuple[str, float, int, float, float], ...] = (
+    ("MC_ROLL_P", 6.5, _R, 0.0, 12.0),  # 1/s
+    ("MC_PITCH_P", 6.5, _R, 0.0, 12.0),  # 1/s
+    ("MC_YAW_P", 2.8, _R, 0.0, 5.0),  # 1/s
+    ("MC_YAW_WEIGHT", 0.4, _R, 0.0, 1.0),  # 1
+    ("MC_ROLLRATE_MAX", 220.0, _R, 0.0, 1800.0),  # deg/s
+    ("MC_PITCHRATE_MAX", 220.0, _R, 0.0, 1800.0),  # deg/s
+    ("MC_YAWRATE_MAX", 200.0, _R, 0.0, 1800.0),  # deg/s
+    ("MC_ROLLRATE_P", 0.15, _R, 0.01, 0.5),  # normalised torque per rad/s
+    ("MC_ROLLRATE_I", 0.2, _R, 0.0, 10.0),
+    ("MC_ROLLRATE_D", 0.003, _R, 0.0, 0.01),
+    ("MC_ROLLRATE_K", 1.0, _R, 0.01, 5.0),
+    ("MC_RR_INT_LIM", 0.3, _R, 0.0, 1.0),
+    ("MC_PITCHRATE_P", 0.15, _R, 0.01, 0.6),
+    ("MC_PITCHRATE_I", 0.2, _R, 0.0, 10.0),
+    ("MC_PITCHRATE_D", 0.003, _R, 0.0, 0.01),
+    ("MC_PITCHRATE_K", 1.0, _R, 0.01, 5.0),
+    ("MC_PR_INT_LIM", 0.3, _R, 0.0, 1.0),
+    ("MC_YAWRATE_P", 0.2, _R, 0.0, 0.6),
+    ("MC_YAWRATE_I", 0.1, _R, 0.0, 10.0),
+    ("MC_YAWRATE_D", 0.0, _R, 0.0, 0.01),
+    ("MC_YAWRATE_K", 1.0, _R, 0.0, 5.0),
+    ("MC_YR_INT_LIM", 0.3, _R, 0.0, 1.0),
+    ("IMU_GYRO_CUTOFF", 40.0, _R, 0.0, 1000.0),  # Hz
+    ("IMU_DGYRO_CUTOFF", 30.0, _R, 0.0, 1000.0),  # Hz
+    ("THR_MDL_FAC", 0.0, _R, 0.0, 1.0),  # 1
+    ("MPC_VELD_LP", 5.0, _R, 0.0, 10.0),  # Hz
+)
+
 
 class ParamStore:
     """Ordered parameters; ``version`` increments on every change (cheap cache invalidation)."""
@@ -111,9 +142,10 @@ class ParamStore:
         self.version = 0
 
     @classmethod
-    def px4(cls) -> ParamStore:
-        """PX4 v1.16 multicopter defaults used by the emulation."""
-        return cls(_PX4)
+    def px4(cls, *, rate_control: bool = False) -> ParamStore:
+        """PX4 v1.16 multicopter defaults used by the emulation; ``rate_control`` adds the
+        attitude/rate controller and mixer parameters (rigid-body plant)."""
+        return cls(_PX4 + _PX4_RATE_CONTROL if rate_control else _PX4)
 
     @classmethod
     def ardupilot(cls) -> ParamStore:

@@ -17,6 +17,18 @@ Model (NED world frame, z down, ground plane at ``z = 0``):
 * Payload: rigidly hooked (no swing). :meth:`QuadPlant.schedule_release` frees it after
   ``release_delay_s ± U(release_jitter_s)``; the mass then steps down.
 
+Rigid-body model (``attitude_model = "rigid_body"``, opt-in; the description above is the
+default): the attitude is a state of a 6-DOF rigid body (unit quaternion body FRD → NED, body
+rates ω) with diagonal inertia ``I`` and angular damping ``K_ω``:
+``I·ω̇ = τ − K_ω·ω − ω × (I·ω)``. Four rotors (PX4 quad-X numbering: 0 front-right, 1 rear-left,
+2 front-left, 3 rear-right) each lag their own command ``u_i`` with ``motor_time_constant_s``
+(first order on the command, as SIH does) and give ``T_i = T_rotor·f(u_i)``; roll torque
+``L·(−T₀ + T₁ + T₂ − T₃)``, pitch ``L·(T₀ − T₁ + T₂ − T₃)``, yaw ``Q·(f₀ + f₁ − f₂ − f₃)``. The
+rotor commands come from the autopilot's inner loops (:mod:`sitl.attitude_control`), which run
+inside :meth:`QuadPlant.advance` at ``inner_loop_rate_hz`` because they are faster than the
+position tick; :meth:`QuadPlant.set_command` still takes the attitude setpoint and collective.
+On the ground the body is held level with zero rates.
+
 Integration: semi-implicit (symplectic) Euler at ``physics_rate_hz`` (≥ 500 Hz, default 1 kHz).
 The fastest dynamics are the 0.05 s rotor and 0.07 s attitude lags, which are discretised
 exactly; the remaining translational dynamics are a double integrator driven by those states, so
@@ -29,7 +41,9 @@ from __future__ import annotations
 import math
 import random
 
+from sitl.attitude_control import InnerLoop, RateGains, quat_from_euler_zyx
 from sitl.config import GRAVITY_M_S2, PlantConfig
+from sitl.plant_math import Quat, euler_zyx
 
 __all__ = ["QuadPlant", "thrust_fraction", "thrust_norm_for_fraction"]
 
@@ -85,6 +99,20 @@ class QuadPlant:
         self._u = 0.0
         self._w_ss = 0.0
         self._roll_sp = self._pitch_sp = self._yaw_sp = 0.0
+        self.rigid = cfg.attitude_model == "rigid_body"
+        if self.rigid:
+            self._init_rigid(cfg)
+
+    def _init_rigid(self, cfg: PlantConfig) -> None:
+        self.q: Quat = (1.0, 0.0, 0.0, 0.0)
+        self.rates_rad_s = (0.0, 0.0, 0.0)
+        self.rotor_cmd = [0.0, 0.0, 0.0, 0.0]  # what the inner loop commands, 0..1
+        self.rotor_state = [0.0, 0.0, 0.0, 0.0]  # lagged commands, 0..1
+        self.inner = InnerLoop(RateGains.px4_default(), rate_hz=cfg.inner_loop_rate_hz)
+        self._inner_every = max(1, round(cfg.physics_rate_hz / cfg.inner_loop_rate_hz))
+        self._q_sp: Quat = (1.0, 0.0, 0.0, 0.0)
+        self._gyro_rng = random.Random(cfg.seed * 6151 + 5)
+        self.body_torque_n_m = (0.0, 0.0, 0.0)
 
     @property
     def time_s(self) -> float:
@@ -117,6 +145,8 @@ class QuadPlant:
             self._pitch_sp = pitch_rad
         if math.isfinite(yaw_rad):
             self._yaw_sp = yaw_rad
+        if self.rigid:
+            self._q_sp = quat_from_euler_zyx(self._roll_sp, self._pitch_sp, self._yaw_sp)
 
     def schedule_release(self) -> float | None:
         """Open the hook now; return the time (s) the payload will be free, ``None`` if none."""
@@ -129,6 +159,9 @@ class QuadPlant:
 
     def advance(self, n_steps: int) -> None:
         """Integrate ``n_steps`` physics steps with the current command."""
+        if self.rigid:
+            self._advance_rigid(n_steps)
+            return
         dt = self.dt_s
         g = GRAVITY_M_S2
         a_mot, a_att, a_yaw = self._a_mot, self._a_att, self._a_yaw
@@ -206,6 +239,126 @@ class QuadPlant:
         # battery: current ≈ 20 A per rotor at full thrust, ∝ thrust^1.5 (momentum theory)
         if n_steps:
             f_mean = w_sum / n_steps
+            current_a = 80.0 * f_mean * math.sqrt(f_mean)
+            self.charge_used_mah += current_a * n_steps * dt / 3.6
+
+    def _advance_rigid(self, n_steps: int) -> None:
+        """The rigid-body model (see the module docstring), ``n_steps`` physics steps."""
+        cfg = self.cfg
+        dt = self.dt_s
+        g = GRAVITY_M_S2
+        k = self._k
+        a_mot = self._a_mot
+        t_rot = self._t_max / 4.0
+        arm, q_max = cfg.arm_length_m, cfg.rotor_yaw_torque_max_n_m
+        ixx, iyy, izz = cfg.inertia_xx_kg_m2, cfg.inertia_yy_kg_m2, cfg.inertia_zz_kg_m2
+        kdw = cfg.angular_damping_n_m_s
+        c1, c2 = cfg.drag_coefficient, cfg.drag_quadratic_coefficient
+        gyro_sd = cfg.gyro_noise_rad_s
+        inner, every = self.inner, self._inner_every
+        x, y, z = self.x_m, self.y_m, self.z_m
+        vx, vy, vz = self.vx_m_s, self.vy_m_s, self.vz_m_s
+        ax = ay = az = 0.0
+        qw, qx, qy, qz = self.q
+        p, q, r = self.rates_rad_s
+        u = self.rotor_state
+        u_sp = self.rotor_cmd
+        contact = self.in_contact
+        m = self.mass_kg
+        steps = self.steps
+        release_step = -1
+        if self.release_at_s is not None and self.payload_attached:
+            release_step = math.ceil(self.release_at_s / dt - 1e-9)
+        f_sum = 0.0
+        tau_x = tau_y = tau_z = 0.0
+        for _ in range(n_steps):
+            if steps % every == 0:
+                if gyro_sd > 0.0:
+                    gr = self._gyro_rng.gauss
+                    meas = (p + gr(0.0, gyro_sd), q + gr(0.0, gyro_sd), r + gr(0.0, gyro_sd))
+                else:
+                    meas = (p, q, r)
+                u_sp = inner.update(q=(qw, qx, qy, qz), rates=meas, q_sp=self._q_sp,
+                                    thrust_norm=self._u, landed=contact)
+            steps += 1
+            if steps == release_step or (0 <= release_step < steps):
+                m = cfg.drone_mass_kg
+                self.payload_attached = False
+                self.released_at_s = steps * dt
+                release_step = -1
+            f0 = f1 = f2 = f3 = 0.0
+            for i in range(4):
+                u[i] += (u_sp[i] - u[i]) * a_mot
+            f0 = (1.0 - k) * u[0] + k * u[0] * u[0]
+            f1 = (1.0 - k) * u[1] + k * u[1] * u[1]
+            f2 = (1.0 - k) * u[2] + k * u[2] * u[2]
+            f3 = (1.0 - k) * u[3] + k * u[3] * u[3]
+            f_sum += 0.25 * (f0 + f1 + f2 + f3)
+            thrust = t_rot * (f0 + f1 + f2 + f3)
+            tau_x = arm * t_rot * (-f0 + f1 + f2 - f3)
+            tau_y = arm * t_rot * (f0 - f1 + f2 - f3)
+            tau_z = q_max * (f0 + f1 - f2 - f3)
+            # body z axis in NED (third column of the rotation matrix)
+            bx = 2.0 * (qx * qz + qw * qy)
+            by = 2.0 * (qy * qz - qw * qx)
+            bz = 1.0 - 2.0 * (qx * qx + qy * qy)
+            drag = c1 + c2 * math.sqrt(vx * vx + vy * vy + vz * vz)
+            inv_m = 1.0 / m
+            ax = (-thrust * bx - drag * vx) * inv_m
+            ay = (-thrust * by - drag * vy) * inv_m
+            az = g + (-thrust * bz - drag * vz) * inv_m
+            if contact:
+                if az >= 0.0:
+                    vx = vy = vz = 0.0
+                    ax = ay = az = 0.0
+                    p = q = r = 0.0
+                    continue
+                contact = False
+            # angular dynamics: I ω̇ = τ − K ω − ω × I ω (diagonal I)
+            p += (tau_x - kdw * p - (q * r * (izz - iyy))) / ixx * dt
+            q += (tau_y - kdw * q - (r * p * (ixx - izz))) / iyy * dt
+            r += (tau_z - kdw * r - (p * q * (iyy - ixx))) / izz * dt
+            # q ← q ⊗ exp(ω dt / 2)
+            ang = math.sqrt(p * p + q * q + r * r) * dt
+            if ang > 1e-12:
+                s_half = math.sin(0.5 * ang) / ang * dt
+                dw, dx, dy, dz = math.cos(0.5 * ang), p * s_half, q * s_half, r * s_half
+                qw, qx, qy, qz = (qw * dw - qx * dx - qy * dy - qz * dz,
+                                  qw * dx + qx * dw + qy * dz - qz * dy,
+                                  qw * dy - qx * dz + qy * dw + qz * dx,
+                                  qw * dz + qx * dy - qy * dx + qz * dw)
+                n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+                qw, qx, qy, qz = qw * n, qx * n, qy * n, qz * n
+            vx += ax * dt
+            vy += ay * dt
+            vz += az * dt
+            x += vx * dt
+            y += vy * dt
+            z += vz * dt
+            if z >= 0.0:
+                z = 0.0
+                vx = vy = vz = 0.0
+                p = q = r = 0.0
+                yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+                qw, qx, qy, qz = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
+                contact = True
+        self.x_m, self.y_m, self.z_m = x, y, z
+        self.vx_m_s, self.vy_m_s, self.vz_m_s = vx, vy, vz
+        self.ax_m_s2, self.ay_m_s2, self.az_m_s2 = ax, ay, az
+        self.q = (qw, qx, qy, qz)
+        self.rates_rad_s = (p, q, r)
+        self.rotor_cmd = u_sp
+        self.body_torque_n_m = (tau_x, tau_y, tau_z)
+        self.roll_rad, self.pitch_rad, self.yaw_rad = euler_zyx(self.q)
+        f_now = 0.25 * sum((1.0 - k) * c + k * c * c for c in u)
+        self.rotor_speed_norm = math.sqrt(max(f_now, 0.0))
+        self.in_contact = contact
+        self.mass_kg = m
+        if not self.payload_attached:
+            self.payload_mass_kg = 0.0
+        self.steps = steps
+        if n_steps:
+            f_mean = f_sum / n_steps
             current_a = 80.0 * f_mean * math.sqrt(f_mean)
             self.charge_used_mah += current_a * n_steps * dt / 3.6
 

@@ -120,10 +120,23 @@ class PositionController:
         self.gains = gains
         self.vel_int = [0.0, 0.0, 0.0]
         self.thr_sp: Vec3 = (0.0, 0.0, 0.0)
+        self.acc_sp_z = 0.0
 
     def reset(self) -> None:
         """Zero the velocity integrators (on ground, on mode entry)."""
         self.vel_int = [0.0, 0.0, 0.0]
+
+    def handover_hover_thrust(self, previous: float, new: float) -> None:
+        """Hover thrust changes from ``previous`` to ``new``: shift the vertical integrator so
+        that the last acceleration setpoint still gives the same thrust.
+
+        The thrust is ``T = a·H/g − H`` with ``a`` the (NED) acceleration setpoint; keeping
+        ``T`` with ``H → H'`` needs ``a' = (a − g)·H/H' + g``, so ``a' − a`` is added.
+        """
+        if new <= 0.0:
+            return
+        a = self.acc_sp_z
+        self.vel_int[2] += (a - GRAVITY_M_S2) * previous / new + GRAVITY_M_S2 - a
 
     def update(self, *, pos: Vec3, vel: Vec3, acc: Vec3, pos_sp: Vec3, vel_ff: Vec3,
                acc_ff: Vec3, yaw_sp: float, hover_thrust: float,
@@ -149,6 +162,7 @@ class PositionController:
         asy = _add_if_not_nan(acc_ff[1], ey * g.vel_p_xy + vi[1] - acc[1] * g.vel_d_xy)
         asz = _add_if_not_nan(acc_ff[2], ez * g.vel_p_z + vi[2] - acc[2] * g.vel_d_z)
         asx, asy, asz = _nan_to_zero(asx), _nan_to_zero(asy), _nan_to_zero(asz)
+        self.acc_sp_z = asz
         # --- acceleration -> thrust vector
         bzx, bzy, bzz = -asx, -asy, GRAVITY_M_S2 - asz
         n = math.sqrt(bzx * bzx + bzy * bzy + bzz * bzz)

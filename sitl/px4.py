@@ -25,6 +25,7 @@ from collections.abc import Callable
 from typing import Any
 
 from sitl import mav
+from sitl.attitude_control import RateGains
 from sitl.autopilot import AutopilotCore, Behaviour
 from sitl.params import ParamStore
 from sitl.plant import QuadPlant
@@ -57,7 +58,9 @@ class Px4Autopilot(AutopilotCore):
 
     def __init__(self, plant: QuadPlant, *, events: list[dict[str, Any]],
                  use_hover_estimator: bool, home_alt_amsl_m: float = 0.0) -> None:
-        params = ParamStore.px4()
+        params = ParamStore.px4(rate_control=plant.rigid)
+        if plant.cfg.autopilot_chain == "px4":
+            use_hover_estimator = True  # PX4's default MPC_USE_HTE = 1
         if use_hover_estimator:
             params.set("MPC_USE_HTE", 1)
         super().__init__(plant, params, events=events, use_hover_estimator=use_hover_estimator)
@@ -79,6 +82,25 @@ class Px4Autopilot(AutopilotCore):
             thr_xy_margin=g("MPC_THR_XY_MARG"), tilt_max_rad=math.radians(g("MPC_TILTMAX_AIR")),
             vel_max_xy=g("MPC_XY_VEL_MAX"), vel_max_up=g("MPC_Z_VEL_MAX_UP"),
             vel_max_dn=g("MPC_Z_VEL_MAX_DN"),
+        )
+
+    def rate_gains(self) -> RateGains:
+        if "MC_ROLL_P" not in self.params:
+            return RateGains.px4_default()
+        g = self.params.get
+        r = math.radians
+        return RateGains(
+            att_p=(g("MC_ROLL_P"), g("MC_PITCH_P"), g("MC_YAW_P")),
+            yaw_weight=g("MC_YAW_WEIGHT"),
+            rate_max_rad_s=(r(g("MC_ROLLRATE_MAX")), r(g("MC_PITCHRATE_MAX")),
+                            r(g("MC_YAWRATE_MAX"))),
+            rate_p=(g("MC_ROLLRATE_P"), g("MC_PITCHRATE_P"), g("MC_YAWRATE_P")),
+            rate_i=(g("MC_ROLLRATE_I"), g("MC_PITCHRATE_I"), g("MC_YAWRATE_I")),
+            rate_d=(g("MC_ROLLRATE_D"), g("MC_PITCHRATE_D"), g("MC_YAWRATE_D")),
+            rate_k=(g("MC_ROLLRATE_K"), g("MC_PITCHRATE_K"), g("MC_YAWRATE_K")),
+            int_lim=(g("MC_RR_INT_LIM"), g("MC_PR_INT_LIM"), g("MC_YR_INT_LIM")),
+            gyro_cutoff_hz=g("IMU_GYRO_CUTOFF"), dgyro_cutoff_hz=g("IMU_DGYRO_CUTOFF"),
+            thr_mdl_fac=g("THR_MDL_FAC"),
         )
 
     def hover_param(self) -> float:
