@@ -168,6 +168,10 @@ class PlantConfig(BaseModel):
             raise ValueError("release_jitter_s must not exceed release_delay_s")
         if self.position_control_rate_hz > self.physics_rate_hz:
             raise ValueError("position_control_rate_hz must not exceed physics_rate_hz")
+        if self.est_output_tau_s * self.est_bandwidth_rad_s > 0.25:
+            # the innovation low-pass sits inside the filter's loop: slower than ~1/(4ω) it
+            # makes the estimator oscillate
+            raise ValueError("est_output_tau_s · est_bandwidth_rad_s must not exceed 0.25")
         if self.max_thrust_n <= (self.drone_mass_kg + self.payload_mass_kg) * GRAVITY_M_S2:
             raise ValueError("max thrust cannot lift the drone with its payload")
         return self
@@ -214,7 +218,7 @@ def resolve_plant_path(name_or_path: str | Path) -> Path:
     )
 
 
-def load_plant_config(path: Path | None = None) -> PlantConfig:
+def load_plant_config(path: Path | str | None = None) -> PlantConfig:
     """Load a :class:`PlantConfig` from TOML; ``None`` gives the defaults.
 
     ``path`` may also name a preset in ``sitl/presets`` (see :func:`resolve_plant_path`).
@@ -224,7 +228,8 @@ def load_plant_config(path: Path | None = None) -> PlantConfig:
     """
     if path is None:
         return PlantConfig()
-    if not Path(path).is_file() and (PRESETS_DIR / f"{path}.toml").is_file():
+    path = Path(path)
+    if not path.is_file() and (PRESETS_DIR / f"{path}.toml").is_file():
         path = PRESETS_DIR / f"{path}.toml"
     try:
         with path.open("rb") as fh:

@@ -147,3 +147,11 @@ def test_hte_converges_after_a_mass_change(px4_v116: bool) -> None:
         # a controller would move the thrust towards the estimate
         thrust += 0.02 * (hte.output() - thrust)
     assert hte.output() == pytest.approx(0.49, abs=0.01)
+
+
+def test_innovation_low_pass_slower_than_the_filter_is_rejected() -> None:
+    """The innovation low-pass is inside the filter loop: τ·ω > 0.25 is a config error."""
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="est_output_tau_s"):
+        PlantConfig(estimator="height_filter", est_bandwidth_rad_s=10.0, est_output_tau_s=0.25)

@@ -190,7 +190,7 @@ def test_preset_loads_by_name_and_file() -> None:
     path = resolve_plant_path("px4-sih-quadx")
     assert path.name == "px4-sih-quadx.toml"
     cfg = load_plant_config(path)
-    assert cfg == load_plant_config("px4-sih-quadx")  # type: ignore[arg-type]
+    assert cfg == load_plant_config("px4-sih-quadx")
     assert cfg.max_thrust_n == pytest.approx(20.0)
     assert cfg.drone_mass_kg == 1.0
     assert cfg.motor_time_constant_s == 0.05
@@ -199,6 +199,15 @@ def test_preset_loads_by_name_and_file() -> None:
     assert cfg.inertia_xx_kg_m2 == 0.025
     assert (cfg.attitude_model, cfg.estimator, cfg.autopilot_chain) == (
         "rigid_body", "height_filter", "px4")
+
+
+def test_vision_preset_differs_only_in_the_estimator() -> None:
+    """``px4-sih-quadx-vision`` is the same airframe and autopilot with a mocap-fed estimator."""
+    gps = load_plant_config("px4-sih-quadx")
+    vision = load_plant_config("px4-sih-quadx-vision")
+    diff = {k for k, v in gps.model_dump().items() if vision.model_dump()[k] != v}
+    assert diff
+    assert all(k.startswith("est_") for k in diff)
 
 
 def test_sitl_cli_accepts_the_preset_name() -> None:
@@ -211,7 +220,7 @@ def test_sitl_cli_accepts_the_preset_name() -> None:
 
 def test_preset_takes_off_and_holds() -> None:
     """The preset vehicle takes off to 1 m (its own estimate) and holds level in PX4 hold."""
-    cfg = load_plant_config("px4-sih-quadx")  # type: ignore[arg-type]
+    cfg = load_plant_config("px4-sih-quadx")
     v = SimVehicle(cfg)
     assert "MC_ROLLRATE_P" in v.params
     assert v.params.get("MPC_USE_HTE") == 1
@@ -230,7 +239,7 @@ def test_preset_takes_off_and_holds() -> None:
 def test_preset_hte_converges_after_a_mass_change() -> None:
     """In hold, the hover-thrust estimate settles on the true hover thrust with the payload,
     trips at the release and re-converges to the empty vehicle's hover thrust."""
-    cfg = load_plant_config("px4-sih-quadx").model_copy(  # type: ignore[arg-type]
+    cfg = load_plant_config("px4-sih-quadx").model_copy(
         update={"payload_mass_kg": 0.145, "est_height_noise_m": 0.05,
                 "est_bias_std_m": 0.0, "est_accel_noise_m_s2": 0.0})
     v = SimVehicle(cfg)
