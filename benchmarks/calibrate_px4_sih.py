@@ -25,6 +25,11 @@ Usage::
     PYTHONPATH=. python benchmarks/calibrate_px4_sih.py [--seeds 10] [--px4-runs 3]
         [--plant px4-sih-quadx] [--px4-json DIR] [--dob standard]
 
+``--px4-rig-dirs DIR`` reads hold drops flown with the PX4 SIH rig instead
+(``python -m sitl.px4sih.holddrop --work-dir DIR/<name>/work --json DIR/<name>/result.json``,
+e.g. ``--estimator vision``; compare with ``--plant px4-sih-quadx-vision``); that log has no
+estimate, so its "estimate" rows repeat the truth.
+
 PX4 is flown only when ``PX4_SITL_DIR`` is set (the PX4-Autopilot checkout with
 ``build/px4_sitl_default``); it runs as instance 1 (API link UDP 14541) from a fresh rootfs under
 /tmp and is stopped after each flight. ``--px4-json DIR`` reads PX4 flights recorded earlier
@@ -126,7 +131,24 @@ def px4_results(args: argparse.Namespace,
     from px4_sih_drop import Px4DropTrace, run_px4_drop
 
     traces: list[Px4DropTrace] = []
-    if args.px4_json is not None:
+    if args.px4_rig_dirs is not None:
+        # flights of the PX4 SIH rig's hold drop (sitl.px4sih.holddrop --work-dir DIR):
+        # truth.jsonl (t_s, z_m up) and events.jsonl (release_command) on one clock
+        for work in sorted(Path(args.px4_rig_dirs).glob("*/work")):
+            result = json.loads((work.parent / "result.json").read_text())
+            if abs(float(result.get("payload_kg", result.get("mass_kg", -1.0))) - mass_kg) > 1e-6:
+                continue
+            rows = [json.loads(x) for x in (work / "truth.jsonl").read_text().splitlines()]
+            events = [json.loads(x) for x in (work / "events.jsonl").read_text().splitlines()]
+            t_rel = next(float(e["t_s"]) for e in events if e.get("kind") == "release_command")
+            tr = Px4DropTrace(mass_kg=mass_kg, t_release_s=t_rel)
+            tr.t_truth_s = [float(r["t_s"]) for r in rows]
+            tr.h_truth_m = [float(r["z_m"]) for r in rows]
+            est = [r for r in rows if r.get("est_z_m") is not None]
+            tr.t_est_s = [float(r["t_s"]) for r in est] or tr.t_truth_s
+            tr.h_est_m = [float(r["est_z_m"]) for r in est] or tr.h_truth_m
+            traces.append(tr)
+    elif args.px4_json is not None:
         for path in sorted(Path(args.px4_json).glob("px4_*.json")):
             raw = json.loads(path.read_text())
             if abs(raw["mass_kg"] - mass_kg) < 1e-6:
@@ -158,6 +180,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--px4-runs", type=int, default=3, help="PX4 flights per mass")
     ap.add_argument("--px4-json", default=None, help="read recorded PX4 flights from DIR")
     ap.add_argument("--save-json", default=None, help="write the PX4 flights to DIR")
+    ap.add_argument("--px4-rig-dirs", default=None,
+                    help="read PX4 hold drops of sitl.px4sih.holddrop from DIR/*/work")
     ap.add_argument("--dob", choices=("none", "standard"), default="none",
                     help="also fly the in-process companion drop with this DOB (built-in)")
     args = ap.parse_args(argv)

@@ -2,7 +2,7 @@
 
 Usage::
 
-    python -m sitl [--plant FILE] [--autopilot px4|ardupilot] [--api-port 14540]
+    python -m sitl [--plant FILE|PRESET] [--autopilot px4|ardupilot] [--api-port 14540]
                    [--gcs-port 14550] [--zenoh-listen tcp/127.0.0.1:7447] [--subject drone1]
                    [--events FILE] [--sysid 1] [--hover-thrust-estimator] [--seed N] [-v]
 
@@ -52,7 +52,9 @@ _log = logging.getLogger("sitl")
 def build_parser() -> argparse.ArgumentParser:
     """The command-line parser of ``python -m sitl``."""
     p = argparse.ArgumentParser(prog="python -m sitl", description=__doc__.split("\n", 1)[0])
-    p.add_argument("--plant", type=Path, default=None, help="plant config TOML (default: built-in)")
+    p.add_argument("--plant", type=Path, default=None,
+                   help="plant config TOML or a preset in sitl/presets "
+                   "(px4-sih-quadx, px4-sih-quadx-vision; default: built-in)")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
     p.add_argument("--api-port", type=int, default=14540, help="UDP port of the API client")
     p.add_argument("--gcs-port", type=int, default=14550, help="UDP port of the GCS client")
