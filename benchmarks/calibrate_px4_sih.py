@@ -23,7 +23,7 @@ flight is a noisy sample: each side is flown several times (``--px4-runs`` PX4 f
 Usage::
 
     PYTHONPATH=. python benchmarks/calibrate_px4_sih.py [--seeds 10] [--px4-runs 3]
-        [--plant px4-sih-quadx] [--px4-json DIR] [--dob standard]
+        [--plant px4-sih-quadx] [--px4-json DIR] [--save-json DIR] [--vision] [--dob standard]
 
 ``--px4-rig-dirs DIR`` reads hold drops flown with the PX4 SIH rig instead
 (``python -m sitl.px4sih.holddrop --work-dir DIR/<name>/work --json DIR/<name>/result.json``,
@@ -156,7 +156,8 @@ def px4_results(args: argparse.Namespace,
     elif os.environ.get("PX4_SITL_DIR"):
         px4_dir = Path(os.environ["PX4_SITL_DIR"])
         for k in range(args.px4_runs):
-            tr = run_px4_drop(px4_dir, mass_kg, instance=1)
+            tr = run_px4_drop(px4_dir, mass_kg, instance=1, vision=args.vision,
+                              ground_s=20.0 if args.vision else 45.0)
             traces.append(tr)
             if args.save_json is not None:
                 out = Path(args.save_json) / f"px4_{mass_kg:.3f}_{k}.json"
@@ -175,7 +176,11 @@ def _mean_sd(values: Sequence[float]) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI: print the calibration table."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
-    ap.add_argument("--plant", default="px4-sih-quadx", help="preset name or plant TOML")
+    ap.add_argument("--plant", default=None,
+                    help="preset name or plant TOML (default: px4-sih-quadx, with --vision "
+                    "px4-sih-quadx-vision)")
+    ap.add_argument("--vision", action="store_true",
+                    help="PX4 flies on mocap (EKF2 vision fusion) instead of SIH's GPS/baro")
     ap.add_argument("--seeds", type=int, default=10, help="built-in flights per mass")
     ap.add_argument("--px4-runs", type=int, default=3, help="PX4 flights per mass")
     ap.add_argument("--px4-json", default=None, help="read recorded PX4 flights from DIR")
@@ -185,6 +190,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--dob", choices=("none", "standard"), default="none",
                     help="also fly the in-process companion drop with this DOB (built-in)")
     args = ap.parse_args(argv)
+    if args.plant is None:
+        args.plant = "px4-sih-quadx-vision" if args.vision else "px4-sih-quadx"
     plant = load_plant_config(args.plant)
     print(f"plant {args.plant}; metric window {WINDOW_S:.0f} s; mean±sd over flights")
     print(f"{'mass kg':>8} {'height':>8} {'side':>9} {'n':>3} {'peak rise m':>13}"

@@ -8,6 +8,11 @@ own state, raised to ~100 Hz with SET_MESSAGE_INTERVAL), PX4's estimate from
 LOCAL_POSITION_NED. PX4 is always stopped (SIGTERM, then SIGKILL of its process group) before
 the function returns.
 
+With ``vision=True`` PX4 flies as in a mocap lab: EKF2 fuses VISION_POSITION_ESTIMATE (vision
+height reference, no GPS, baro or magnetometer; EKF2_EVP_NOISE 0.02 m) that this script sends
+from every ground-truth sample (SIH's state converted to local NED around the first sample,
+stamped with SIH's time), and the EKF's global origin is set to SIH's origin so Hold works.
+
 Times are the host's monotonic clock at reception (s); heights are metres up from the first
 ground-truth sample.
 """
@@ -23,6 +28,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from pymavlink import mavutil
 
@@ -31,6 +37,12 @@ __all__ = ["Px4DropTrace", "run_px4_drop"]
 _HIL_STATE_QUATERNION = 115
 _LOCAL_POSITION_NED = 32
 _ATTITUDE_TARGET = 83
+_EARTH_RADIUS_M = 6371000.0
+_VISION_PARAMS = {
+    "EKF2_EV_CTRL": "11", "EKF2_HGT_REF": "3", "EKF2_GPS_CTRL": "0", "EKF2_BARO_CTRL": "0",
+    "EKF2_MAG_TYPE": "5", "EKF2_EVP_NOISE": "0.02", "EKF2_EVA_NOISE": "0.05",
+}
+_SIH_ORIGIN = (47.397742, 8.545594, 489.4)  # SIH_LOC_LAT0, SIH_LOC_LON0 (deg), SIH_LOC_H0 (m)
 
 
 @dataclass(slots=True)
@@ -49,7 +61,7 @@ class Px4DropTrace:
 
 
 def _start_px4(px4_dir: Path, rootfs: Path, instance: int, mass_kg: float,
-               log_path: Path) -> subprocess.Popen[bytes]:
+               log_path: Path, vision: bool) -> subprocess.Popen[bytes]:
     build = px4_dir / "build" / "px4_sitl_default"
     env = dict(os.environ)
     env.update({
@@ -58,6 +70,8 @@ def _start_px4(px4_dir: Path, rootfs: Path, instance: int, mass_kg: float,
         "PX4_PARAM_SIH_MASS": f"{1.0 + mass_kg:.4f}",
         "PX4_PARAM_MIS_TAKEOFF_ALT": "1.0",
     })
+    if vision:
+        env.update({f"PX4_PARAM_{k}": v for k, v in _VISION_PARAMS.items()})
     log = log_path.open("wb")
     return subprocess.Popen(
         [str(build / "bin" / "px4"), "-d", str(build / "etc"), "-w", str(rootfs),
@@ -77,17 +91,32 @@ def _stop(proc: subprocess.Popen[bytes]) -> None:
         proc.wait(timeout=5.0)
 
 
+def _send_vision(conn: Any, m: Any, lat0_deg: float, lon0_deg: float, alt0_m: float) -> None:
+    """VISION_POSITION_ESTIMATE (local NED, m; Euler rad) from one HIL_STATE_QUATERNION."""
+    north = math.radians(m.lat * 1e-7 - lat0_deg) * _EARTH_RADIUS_M
+    east = (math.radians(m.lon * 1e-7 - lon0_deg) * _EARTH_RADIUS_M
+            * math.cos(math.radians(lat0_deg)))
+    down = -(m.alt * 1e-3 - alt0_m)
+    w, x, y, z = m.attitude_quaternion
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    cov = [math.nan] + [0.0] * 20
+    conn.mav.vision_position_estimate_send(m.time_usec, north, east, down, roll, pitch, yaw,
+                                           cov, 0)
+
+
 def run_px4_drop(px4_dir: Path, mass_kg: float, *, instance: int = 1, ground_s: float = 45.0,
                  settle_s: float = 20.0, record_s: float = 8.0,
-                 keep_dir: Path | None = None) -> Px4DropTrace:
+                 keep_dir: Path | None = None, vision: bool = False) -> Px4DropTrace:
     """Fly one drop of ``mass_kg`` on PX4 SIH and return the recorded trace."""
     rootfs = Path(tempfile.mkdtemp(prefix=f"px4sih-cal-i{instance}-"))
     log_path = (keep_dir or rootfs) / f"px4-{mass_kg:.3f}.log"
-    proc = _start_px4(px4_dir, rootfs, instance, mass_kg, log_path)
+    proc = _start_px4(px4_dir, rootfs, instance, mass_kg, log_path, vision)
     tr = Px4DropTrace(mass_kg=mass_kg)
     try:
         _fly(tr, instance=instance, proc=proc, ground_s=ground_s, settle_s=settle_s,
-             record_s=record_s)
+             record_s=record_s, vision=vision)
     finally:
         _stop(proc)
         shutil.rmtree(rootfs, ignore_errors=True)
@@ -95,7 +124,7 @@ def run_px4_drop(px4_dir: Path, mass_kg: float, *, instance: int = 1, ground_s: 
 
 
 def _fly(tr: Px4DropTrace, *, instance: int, proc: subprocess.Popen[bytes], ground_s: float,
-         settle_s: float, record_s: float) -> None:
+         settle_s: float, record_s: float, vision: bool) -> None:
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{14540 + instance}",
                                       source_system=245, source_component=191)
     try:
@@ -106,11 +135,18 @@ def _fly(tr: Px4DropTrace, *, instance: int, proc: subprocess.Popen[bytes], grou
         for msg_id in (_HIL_STATE_QUATERNION, _LOCAL_POSITION_NED, _ATTITUDE_TARGET):
             conn.mav.command_long_send(sysid, compid, 511, 0, msg_id, 10000, 0, 0, 0, 0, 0)
         alt0: float | None = None
+        lat0 = lon0 = 0.0
         acks: list[tuple[int, int]] = []
+        next_origin_s = 0.0
 
         def pump(until_s: float) -> None:
-            nonlocal alt0
+            nonlocal alt0, lat0, lon0, next_origin_s
             while time.monotonic() < until_s:
+                if vision and time.monotonic() >= next_origin_s:
+                    next_origin_s = time.monotonic() + 1.0
+                    conn.mav.set_gps_global_origin_send(
+                        sysid, round(_SIH_ORIGIN[0] * 1e7), round(_SIH_ORIGIN[1] * 1e7),
+                        round(_SIH_ORIGIN[2] * 1e3), 0)
                 if proc.poll() is not None:
                     raise RuntimeError(f"PX4 exited with {proc.returncode}")
                 m = conn.recv_match(blocking=True, timeout=0.05)
@@ -121,9 +157,11 @@ def _fly(tr: Px4DropTrace, *, instance: int, proc: subprocess.Popen[bytes], grou
                 if kind == "HIL_STATE_QUATERNION":
                     alt = m.alt * 1e-3
                     if alt0 is None:
-                        alt0 = alt
+                        alt0, lat0, lon0 = alt, m.lat * 1e-7, m.lon * 1e-7
                     tr.t_truth_s.append(t)
                     tr.h_truth_m.append(alt - alt0)
+                    if vision:
+                        _send_vision(conn, m, lat0, lon0, alt0)
                 elif kind == "LOCAL_POSITION_NED":
                     tr.t_est_s.append(t)
                     tr.h_est_m.append(-m.z)
