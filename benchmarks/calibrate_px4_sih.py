@@ -30,12 +30,13 @@ Usage::
 e.g. ``--estimator vision``; compare with ``--plant px4-sih-quadx-vision``); that log has no
 estimate, so its "estimate" rows repeat the truth.
 
-PX4 is flown only when ``PX4_SITL_DIR`` is set (the PX4-Autopilot checkout with
-``build/px4_sitl_default``); it runs as instance 1 (API link UDP 14541) from a fresh rootfs under
-/tmp and is stopped after each flight. ``--px4-json DIR`` reads PX4 flights recorded earlier
-(``px4_*.json`` written by ``--save-json DIR``) instead of flying them. Without either, only the
-built-in half is printed. ``--dob standard`` adds the in-process companion drop
-(``companion.simflight.fly_drop``) with the preset and prints its L2 metric.
+PX4 is flown only when ``PX4_SITL_DIR`` is set (the PX4 SITL build directory with
+``bin/px4``, or the PX4-Autopilot checkout holding ``build/px4_sitl_default``); it runs as
+instance 1 (API link UDP 14541) from a fresh rootfs under /tmp and is stopped after each flight.
+``--px4-json DIR`` reads PX4 flights recorded earlier (``px4_*.json`` written by
+``--save-json DIR``) instead of flying them. Without either, only the built-in half is printed.
+``--dob standard`` adds the in-process companion drop (``companion.simflight.fly_drop``) with
+the preset and prints its L2 metric.
 """
 
 from __future__ import annotations

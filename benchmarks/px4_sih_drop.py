@@ -32,7 +32,7 @@ from typing import Any
 
 from pymavlink import mavutil
 
-__all__ = ["Px4DropTrace", "run_px4_drop"]
+__all__ = ["Px4DropTrace", "px4_build_dir", "run_px4_drop"]
 
 _HIL_STATE_QUATERNION = 115
 _LOCAL_POSITION_NED = 32
@@ -60,9 +60,18 @@ class Px4DropTrace:
     ground_offset_m: float = math.nan  # estimate − truth on the ground before take-off, m
 
 
+def px4_build_dir(px4_dir: Path) -> Path:
+    """The PX4 SITL build directory (holding ``bin/px4``): ``px4_dir`` itself (what
+    ``PX4_SITL_DIR`` names for the PX4 rig) or its ``build/px4_sitl_default``."""
+    for cand in (px4_dir, px4_dir / "build" / "px4_sitl_default"):
+        if (cand / "bin" / "px4").is_file():
+            return cand
+    raise FileNotFoundError(f"{px4_dir}: no bin/px4 here or in build/px4_sitl_default")
+
+
 def _start_px4(px4_dir: Path, rootfs: Path, instance: int, mass_kg: float,
                log_path: Path, vision: bool) -> subprocess.Popen[bytes]:
-    build = px4_dir / "build" / "px4_sitl_default"
+    build = px4_build_dir(px4_dir)
     env = dict(os.environ)
     env.update({
         "PX4_SYS_AUTOSTART": "10040", "PX4_SIMULATOR": "sihsim",
