@@ -128,6 +128,10 @@ class PlantConfig(BaseModel):
     est_height_noise_m: float = Field(0.5, ge=0.0, description="height fix noise std-dev, m")
     est_height_delay_s: float = Field(0.0, ge=0.0, le=1.0, description="height fix delay, s")
     est_accel_noise_m_s2: float = Field(0.0, ge=0.0, description="accel noise std-dev, m/s²")
+    est_accel_weight: float = Field(
+        1.0, ge=0.0, le=1.0, description="share of the measured acceleration the prediction "
+        "integrates, 1 (below 1 the estimate under-reports fast motion until the fixes catch up)"
+    )
     est_bandwidth_rad_s: float = Field(
         1.0, gt=0.0, le=50.0, description="complementary filter crossover, rad/s"
     )

@@ -5,7 +5,9 @@ reference height source by default). What the position controller gets is an est
 smooth, follows fast motion through the accelerometer, and wanders slowly around the truth. This
 model keeps exactly those three features, simply:
 
-* Prediction at every autopilot tick: ``v̂ += a_m·dt``, ``ẑ`` by the trapezoid of ``v̂``, with the
+* Prediction at every autopilot tick: ``v̂ += k_a·a_m·dt``, ``ẑ`` by the trapezoid of ``v̂``,
+  ``k_a = est_accel_weight`` (1: a true complementary filter; below 1 a fast motion is
+  under-reported until the fixes catch up, as PX4's GPS-based estimate on SIH did), with the
   measured vertical
   acceleration ``a_m = a_true + N(0, est_accel_noise_m_s2)``.
 * Height fixes at ``est_height_rate_hz``: ``y = z_true(t − delay) − b + N(0, est_height_noise_m)``
@@ -91,7 +93,7 @@ class HeightEstimator:
                               if cfg.est_accel_noise_m_s2 > 0.0 else 0.0)
         self.az_m_s2 = a_m
         v_prev = self.vz_m_s
-        self.vz_m_s += a_m * dt_s
+        self.vz_m_s += cfg.est_accel_weight * a_m * dt_s
         self.z_m += 0.5 * (v_prev + self.vz_m_s) * dt_s
         self._truth.append((time_s, z_true_m))
         self._truth_v.append((time_s, vz_true_m_s))

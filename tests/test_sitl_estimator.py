@@ -155,3 +155,33 @@ def test_innovation_low_pass_slower_than_the_filter_is_rejected() -> None:
 
     with pytest.raises(ValidationError, match="est_output_tau_s"):
         PlantConfig(estimator="height_filter", est_bandwidth_rad_s=10.0, est_output_tau_s=0.25)
+
+
+def test_accel_weight_under_reports_fast_motion() -> None:
+    """With est_accel_weight k the estimate first follows a climb driven by a constant
+    acceleration by k of the true displacement (the fixes are far slower), then catches up."""
+    def displacement(k: float) -> tuple[float, float, float]:
+        est = HeightEstimator(_cfg(est_bandwidth_rad_s=0.2, est_accel_weight=k,
+                                   est_height_rate_hz=100.0))
+        _run(est, 100)
+        z0 = est.z_m
+        z = -1.0
+        v = 0.0
+        for k_step in range(50):  # 0.5 s at -1 m/s² (up)
+            v -= 1.0 * _DT
+            z += v * _DT
+            est.update(time_s=1.0 + k_step * _DT, z_true_m=z, az_true_m_s2=-1.0, dt_s=_DT)
+        short = (est.z_m - z0) / (z - (-1.0))
+        for k_step in range(50):  # 0.5 s at +1 m/s²: the climb stops
+            v += 1.0 * _DT
+            z += v * _DT
+            est.update(time_s=1.5 + k_step * _DT, z_true_m=z, az_true_m_s2=1.0, dt_s=_DT)
+        for k_step in range(3000):  # 30 s at rest
+            est.update(time_s=2.0 + k_step * _DT, z_true_m=z, az_true_m_s2=0.0, dt_s=_DT)
+        return short, est.z_m, z
+
+    short_full, _, _ = displacement(1.0)
+    short_part, z_end, z_true = displacement(0.8)
+    assert short_full == pytest.approx(1.0, abs=0.05)
+    assert short_part == pytest.approx(0.8, abs=0.05)
+    assert z_end == pytest.approx(z_true, abs=0.02)
