@@ -35,7 +35,7 @@ PX4 is flown only when ``PX4_SITL_DIR`` is set (the PX4 SITL build directory wit
 instance 1 (API link UDP 14541) from a fresh rootfs under /tmp and is stopped after each flight.
 ``--px4-json DIR`` reads PX4 flights recorded earlier (``px4_*.json`` written by
 ``--save-json DIR``) instead of flying them. Without either, only the built-in half is printed.
-``--dob standard`` adds the in-process companion drop (``companion.simflight.fly_drop``) with
+``--dob standard`` adds the in-process companion drop (``companion.flight.sim_drop.fly_drop``) with
 the preset and prints its L2 metric.
 """
 
@@ -216,7 +216,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"{m:8.3f} {view:>8} {name:>9} {len(res):3d} {_mean_sd(rise):>13}"
                       f" {_mean_sd(tp):>13} {ratio_r:>10} {ratio_t:>8}")
     if args.dob != "none":
-        from companion.simflight import DropFlightConfig, fly_drop
+        from companion.flight.sim_drop import DropFlightConfig, fly_drop
 
         for m in MASSES_KG:
             l2 = [fly_drop(DropFlightConfig(mass_kg=m, seed=s, dob=args.dob, plant=plant))
