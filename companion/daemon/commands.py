@@ -28,13 +28,13 @@ from companion.daemon.watchdog import Watchdog
 from companion.flight.sequencer import FlightSequencer
 from companion.tasks import wait_until
 from companion.wire.mission import (
-    DobSetting,
     DropRequest,
     GotoRequest,
     LandRequest,
     ReplyCode,
     StatusRequest,
     TakeoffRequest,
+    aborted,
     refuse,
 )
 
@@ -43,11 +43,6 @@ __all__ = ["MissionCommands"]
 log = logging.getLogger(__name__)
 
 _OK: dict[str, Any] = {"accepted": True, "completed": True, "code": ReplyCode.OK, "error": None}
-
-
-def _aborted(error: str) -> dict[str, Any]:
-    """Accepted, then not completed."""
-    return {**refuse(ReplyCode.ABORTED, error), "accepted": True}
 
 
 class MissionCommands:
@@ -145,12 +140,12 @@ class MissionCommands:
                         await asyncio.sleep(h.settle_s)
                     await wait_until(lambda: self.hover.hovering)
             except OffboardRefusedError as exc:
-                return _aborted(f"offboard refused: {exc}")
+                return aborted(f"offboard refused: {exc}")
             except TimeoutError:
-                return _aborted("takeoff did not settle in time")
+                return aborted("takeoff did not settle in time")
             except Exception as exc:
                 log.exception("takeoff failed")
-                return _aborted(f"takeoff failed: {exc}")
+                return aborted(f"takeoff failed: {exc}")
         return dict(_OK)
 
     async def drop(self, req: DropRequest) -> dict[str, Any]:
@@ -192,7 +187,7 @@ class MissionCommands:
                             break
                         await asyncio.sleep(0.02)
                         if self.failsafe.reason is not None or not self.sequencer.controlling:
-                            return _aborted("control lost during goto")
+                            return aborted("control lost during goto")
 
                     def arrived() -> bool:
                         lp = self.mocap.latest
@@ -205,7 +200,7 @@ class MissionCommands:
 
                     await wait_until(arrived)
             except TimeoutError:
-                return _aborted("goto did not arrive in time")
+                return aborted("goto did not arrive in time")
         self.recorder.event(time.monotonic(), "mode", action="goto", x_m=req.x_m, y_m=req.y_m)
         return dict(_OK)
 
@@ -215,8 +210,6 @@ class MissionCommands:
         with self.slot.hold("land"):
             try:
                 self.sequencer.disengage()
-                self.hover.reset()
-                self.law.set_dob(DobSetting.NONE)
                 if self.link.state.flight_mode == "OFFBOARD":
                     with contextlib.suppress(Exception):
                         await self.link.offboard.stop()
@@ -227,7 +220,7 @@ class MissionCommands:
                 self.failsafe.clear()
             except Exception as exc:
                 log.exception("land failed")
-                return _aborted(f"land failed: {exc}")
+                return aborted(f"land failed: {exc}")
         return dict(_OK)
 
     async def status(self, req: StatusRequest) -> dict[str, Any]:

@@ -91,14 +91,12 @@ class ControlLoop:
             ):
                 fs.trigger("offboard_lost")
             self.caught_up_samples += len(batch) - 1
-            seq.step([Frame(pose=rp.pose, t_s=rp.t_rx_s) for rp in batch])
+            # Nothing is stepped or sent while the link is down or a failsafe is being handled.
+            commanding = self.link.link_up and fs.reason is None
+            seq.step([Frame(pose=rp.pose, t_s=rp.t_rx_s) for rp in batch], commanding=commanding)
             self.samples += len(batch)
+            z_ref_m = law.z_ref_m
             for rp in batch:
-                self.hover.update(
-                    z_m=rp.pose.z_m,
-                    t_capture_s=rp.pose.t_us * 1e-6,
-                    z_ref_m=law.z_ref_m,
-                    active=seq.controlling,
-                )
+                self.hover.update(z_m=rp.pose.z_m, t_capture_s=rp.pose.t_us * 1e-6, z_ref_m=z_ref_m)
             if law.drop_window_done:
                 self.window_done.set()

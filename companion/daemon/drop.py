@@ -16,13 +16,14 @@ Order of the checks (the first failing one is the refusal code, nothing moves):
 
 On acceptance (Algorithm 1): the learning signal is obtained first; ``release_pending`` is
 persisted (if that write fails the drop is refused ``internal`` and nothing is sent, so a
-restart can never release twice); the flight sequencer arms the release: at the next mocap
-sample, before its control step, it hands the release COMMAND_LONG to MAVSDK and calls
-:meth:`ControlLaw.begin_drop`,
-so d̂_l plays from that very sample and the ``drop_command`` event carries that sample's time
-(the labels' k = 0 is the first DOB sample at or after it: deterministic, as in the in-process
-flights; a pose received just before the command but processed after it can no longer shift
-d̂_l by a sample). If no sample comes within the stale-mocap timeout (+0.5 s) nothing is sent,
+restart can never release twice); if control was lost meanwhile nothing is armed, the payload
+state is restored and the drop ends ``aborted``; else the flight sequencer arms the release: at
+the next mocap sample, before its control step, it hands the release COMMAND_LONG to MAVSDK and
+calls :meth:`ControlLaw.begin_drop`, so d̂_l plays from that very sample and the
+``drop_command`` event carries that sample's time (the labels' k = 0 is the first DOB sample at
+or after it: deterministic, as in the in-process flights; a pose received just before the
+command but processed after it can no longer shift d̂_l by a sample). If no sample comes within
+the stale-mocap timeout (+0.5 s) nothing is sent,
 the payload state is restored and the drop ends ``aborted``. The ack is
 awaited while the control loop keeps running (``released`` is persisted on an accepted ack; on
 any other outcome the state stays ``release_pending``, never re-sent); the report is computed
@@ -57,7 +58,7 @@ from companion.daemon.vehicle_link import VehicleLink
 from companion.errors import OutOfRangeError
 from companion.flight.sequencer import FlightSequencer
 from companion.metrics import compute_drop_metrics
-from companion.wire.mission import DobSetting, ReplyCode, refuse
+from companion.wire.mission import DobSetting, ReplyCode, aborted, refuse
 
 __all__ = ["METHODS", "DropSequence", "LearningSignalSource"]
 
@@ -254,24 +255,22 @@ class DropSequence:
             )
             fired.set_result((task, t_s))
 
-        self.sequencer.arm_release(d_l=d_l, dob=dob, on_release=released)
-        try:
-            await asyncio.wait({fired}, timeout=cfg.failsafe.stale_mocap_timeout_s + 0.5)
-        finally:
-            if not fired.done():  # not taken by the control loop: never send it later
-                self.sequencer.cancel_release()
-        if not fired.done():  # no control sample: nothing was sent
+        # Control may have been lost while the state file was written: then nothing is armed.
+        lost = self.validate_again()
+        if lost is None:
+            self.sequencer.arm_release(d_l=d_l, dob=dob, on_release=released)
+            try:
+                await asyncio.wait({fired}, timeout=cfg.failsafe.stale_mocap_timeout_s + 0.5)
+            finally:
+                if not fired.done():  # not taken by the control loop: never send it later
+                    self.sequencer.cancel_release()
+        if not fired.done():  # no control sample (or no control): nothing was sent
             fired.cancel()
             with contextlib.suppress(StateStoreError, ValueError):
                 payload.record = await asyncio.to_thread(payload.store.save, previous)
-            log.error("no control sample to release at: release not sent")
-            return {
-                **refuse(
-                    ReplyCode.ABORTED,
-                    "no control sample within the mocap timeout: release not sent",
-                ),
-                "accepted": True,
-            }
+            why = "no control sample within the mocap timeout" if lost is None else lost["error"]
+            log.error("release not sent: %s", why)
+            return aborted(f"{why}: release not sent")
         ack_task, t_release_s = fired.result()
         missed_at_release = law.missed_samples
         log.info("release sent: %g kg, dob=%s, method=%s", mass_kg, dob, method)

@@ -19,14 +19,11 @@ import math
 import time
 
 from companion.config import CompanionConfig
-from companion.control.law import ControlLaw
-from companion.daemon.hover import HoverDetector
 from companion.daemon.mocap_input import MocapInput
 from companion.daemon.offboard import OffboardEntry
 from companion.daemon.recording import DaemonRecorder
 from companion.daemon.vehicle_link import VehicleLink
 from companion.flight.sequencer import FlightSequencer
-from companion.wire.mission import DobSetting
 
 __all__ = ["Failsafe"]
 
@@ -43,8 +40,6 @@ class Failsafe:
         config: CompanionConfig,
         link: VehicleLink,
         sequencer: FlightSequencer,
-        law: ControlLaw,
-        hover: HoverDetector,
         mocap: MocapInput,
         offboard: OffboardEntry,
         recorder: DaemonRecorder,
@@ -52,8 +47,6 @@ class Failsafe:
         self.config = config
         self.link = link
         self.sequencer = sequencer
-        self.law = law
-        self.hover = hover
         self.mocap = mocap
         self.offboard = offboard
         self.recorder = recorder
@@ -65,15 +58,10 @@ class Failsafe:
     def clear(self) -> None:
         self.reason = None
 
-    def _stop_commanding(self) -> None:
-        self.sequencer.disengage()
-        self.hover.reset()
-
     def trigger(self, reason: str) -> None:
         """Stop commanding now and hand control back to the autopilot (in :meth:`run`)."""
         self.reason = reason
-        self._stop_commanding()
-        self.law.set_dob(DobSetting.NONE)
+        self.sequencer.disengage()
         age = self.mocap.age_s()
         fs = self.config.failsafe
         action = fs.stale_mocap_action if reason == "stale_mocap" else "hold"
@@ -116,7 +104,7 @@ class Failsafe:
             t = time.monotonic()
             if not link.link_up:
                 was = self.sequencer.controlling
-                self._stop_commanding()
+                self.sequencer.disengage()
                 self.reason = "link_lost"
                 self.recorder.event(t, "failsafe", reason="link_lost", was_controlling=was)
                 self._resume_after_reconnect = was
@@ -132,7 +120,7 @@ class Failsafe:
                 self._wakeup.set()
                 continue
             try:
-                await self.offboard.enter(self.law.z_ref_m)
+                await self.offboard.enter(self.sequencer.law.z_ref_m)
                 self.recorder.event(time.monotonic(), "mode", action="offboard_resumed")
             except Exception as exc:
                 log.error("resuming offboard after reconnect failed: %s", exc)

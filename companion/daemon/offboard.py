@@ -55,8 +55,10 @@ class OffboardEntry:
         self.recorder = recorder
 
     async def enter(self, z_ref_m: float) -> None:
-        """Engage and switch to offboard; raises on a refused or unconfirmed switch (the
-        sequencer then stays engaged: the caller's failsafe or handback stops it)."""
+        """Engage and switch to offboard. On a refused, unconfirmed or interrupted switch
+        (a failsafe or ``land`` disengaged the sequencer meanwhile) it raises, having stopped
+        commanding; if the autopilot is in offboard by then, it is told to hold (the daemon
+        commanded that mode; any other mode, a pilot's or a failsafe's, is left alone)."""
         rp = self.mocap.latest
         if rp is None:
             raise RuntimeError("no mocap pose to engage at")
@@ -79,12 +81,25 @@ class OffboardEntry:
         self.recorder.event(
             time.monotonic(), "mode", action="engage", engage_thrust=info.thrust_norm
         )
-        async with asyncio.timeout(seq.stream_s + CONFIRM_TIMEOUT_S):
-            await self.vehicle.offboard_requested.wait()
-        self.vehicle.offboard_requested.clear()
-        await self.link.start_offboard()
-        async with asyncio.timeout(CONFIRM_TIMEOUT_S):
-            await wait_until(lambda: seq.phase is Phase.OFFBOARD)
+        try:
+            async with asyncio.timeout(seq.stream_s + CONFIRM_TIMEOUT_S):
+                await self.vehicle.offboard_requested.wait()
+            self.vehicle.offboard_requested.clear()
+            if seq.phase is not Phase.SWITCHING:  # disengaged while streaming
+                raise OffboardRefusedError("control stopped before the switch to offboard")
+            await self.link.start_offboard()
+            def confirmed() -> bool:
+                return seq.phase is Phase.OFFBOARD
+
+            async with asyncio.timeout(CONFIRM_TIMEOUT_S):
+                await wait_until(lambda: confirmed() or not seq.controlling)
+            if not confirmed():
+                raise OffboardRefusedError("control stopped during the switch to offboard")
+        except BaseException:
+            seq.disengage()
+            if self.link.state.flight_mode == "OFFBOARD":
+                await self.hand_back("offboard entry failed")
+            raise
         self.recorder.event(
             time.monotonic(),
             "mode",

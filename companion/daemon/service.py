@@ -152,7 +152,7 @@ class CompanionService(AsyncResource):
 
         mocap = await st.enter_async_context(MocapInput(session=session, key=cfg.mocap_key))
         watchdog = await st.enter_async_context(Watchdog(notifier=self.notifier))
-        hover = HoverDetector(cfg.hover)
+        hover = HoverDetector(cfg.hover, in_control=lambda: sequencer.controlling)
         offboard = OffboardEntry(
             config=cfg,
             sequencer=sequencer,
@@ -165,8 +165,6 @@ class CompanionService(AsyncResource):
             config=cfg,
             link=link,
             sequencer=sequencer,
-            law=law,
-            hover=hover,
             mocap=mocap,
             offboard=offboard,
             recorder=recorder,

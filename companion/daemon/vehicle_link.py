@@ -12,10 +12,10 @@ API link, for values the daemon only samples (the 20 Hz ``/telemetry`` log, the 
 The callbacks update the state under a lock, so :meth:`VehicleState.to_log` never sees half an
 update.
 
-Hot path: MAVSDK's asyncio wrappers run every call in an executor thread (≈ 70 µs per
-``await offboard.set_attitude``); the underlying ctypes call stores the setpoint and sends the
-datagram on the calling thread, ≈ 3 µs in a tight loop (50–110 µs median once every 10 ms on
-a busy 2-core machine, where the caches are cold and MAVSDK's own threads contend for its
+Hot path: MAVSDK's asyncio wrappers run every call in an executor thread (≈ 70 µs per ``await
+offboard.set_attitude``); the underlying ctypes call stores the setpoint and sends the datagram
+on the calling thread, ≈ 3 µs in a tight loop (50–110 µs median once every 10 ms, measured with
+``benchmarks/bench_mavsdk_send.py``: cold caches, and MAVSDK's own threads contend for its
 lock), so :meth:`send_attitude`, :meth:`send_position_ned` and :meth:`send_vision` call it
 directly on the event loop. Everything that waits for an ack
 (arm, takeoff, offboard start/stop, the release) goes through the asyncio API.

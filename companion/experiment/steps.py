@@ -274,7 +274,7 @@ def dataset_step(
     if workers > 1:
         # Fresh (spawned) workers with single-threaded BLAS: the label solves are dense
         # linear algebra, and `workers` processes × multi-threaded BLAS oversubscribe the
-        # cores (2.5× slower on a 2-core machine, measured).
+        # cores (measured: 2.5× slower with two workers on two cores).
         saved = {k: os.environ.get(k) for k in _BLAS_ENV}
         os.environ.update(dict.fromkeys(_BLAS_ENV, "1"))
         try:

@@ -217,27 +217,32 @@ class FlightSequencer:
         return inj is not None and inj.k >= inj.r.size
 
     def disengage(self) -> None:
-        """Stop commanding now (failsafe, lost link, land, shutdown): no further setpoint is
-        sent and a pending release is withdrawn. What the autopilot does next (hold, land) is
-        the caller's command."""
+        """Stop commanding now (failsafe, lost link, land, shutdown, a failed entry): no
+        further setpoint is sent, a pending release is withdrawn and the DOB is switched off
+        (the next :meth:`engage` starts it afresh). What the autopilot does next (hold, land)
+        is the caller's command."""
         self._release = None
         self._offboard_at_s = math.inf
+        self.law.set_dob(DobSetting.NONE)
         self._set_phase(Phase.IDLE, self._last_t_s)
 
     # ------------------------------------------------------------------ per frame
-    def step(self, frames: Sequence[Frame]) -> ControlOutput | None:
+    def step(self, frames: Sequence[Frame], *, commanding: bool = True) -> ControlOutput | None:
         """Step a batch of frames (oldest first). While in control every frame steps the law
         (the discrete-time filters see every sample) and the newest one's setpoint is sent;
-        the newest pose is forwarded to the autopilot. Returns the newest frame's output
-        (``None`` when not in control)."""
+        the newest pose is forwarded to the autopilot. ``commanding=False`` (the link is down,
+        a failsafe is being handled) holds the law and any pending release for this batch:
+        nothing is stepped or sent. Returns the newest frame's output (``None`` when nothing
+        was stepped)."""
         if not frames:
             return None
         newest = frames[-1]
         out: ControlOutput | None = None
         rec = self.recorder
+        stepping = commanding and self._phase is not Phase.IDLE
         for frame in frames:
             commanded = frame is newest
-            if self._phase is not Phase.IDLE:
+            if stepping:
                 if commanded and self._release is not None:
                     self._fire_release(frame.t_s)
                 out = self._control(frame, commanded=commanded)

@@ -64,7 +64,8 @@ def trace_from_messages(
 
 
 def trace_from_log(path: Path) -> DropTrace:
-    """Read a daemon/simflight MCAP log (``/dob``, ``/event``, ``/config``) into a trace."""
+    """Read a flight log of the daemon or of an in-process flight (``/dob``, ``/event``,
+    ``/config``) into a trace."""
     from companion.flightlog import read_flight_log
 
     log = read_flight_log(Path(path))

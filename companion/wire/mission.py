@@ -73,6 +73,7 @@ __all__ = [
     "StatusReply",
     "StatusRequest",
     "TakeoffRequest",
+    "aborted",
     "decode_body",
     "refuse",
     "validate_request",
@@ -296,8 +297,7 @@ def refuse(
     "request_id"}``, ``code`` as its plain string.
 
     A handler leaves ``cmd`` and ``request_id`` ``None``; the mission API server fills them in.
-    ``{**refuse(ReplyCode.ABORTED, why), "accepted": True}`` is a command that was accepted and
-    stopped before completing.
+    A command that was accepted and stopped before completing is :func:`aborted`.
 
     >>> refuse(ReplyCode.BUSY, "a drop is in progress", cmd="drop")["code"]
     'busy'
@@ -311,6 +311,16 @@ def refuse(
         "error": error,
         "request_id": request_id,
     }
+
+
+def aborted(error: str) -> dict[str, Any]:
+    """The reply of a command that was accepted and stopped before completing (``aborted``).
+
+    >>> r = aborted("the window is incomplete")
+    >>> r["accepted"], r["completed"], r["code"]
+    (True, False, 'aborted')
+    """
+    return {**refuse(ReplyCode.ABORTED, error), "accepted": True}
 
 
 def decode_body(payload: bytes | None, *, max_bytes: int = MAX_REQUEST_BYTES) -> dict[str, Any]:
