@@ -36,22 +36,13 @@ from dataclasses import dataclass
 
 from sitl.plant_math import Quat, quat_conj, quat_mul, rotate
 
-__all__ = ["InnerLoop", "RateGains", "quat_from_euler_zyx"]
+__all__ = ["InnerLoop", "RateGains"]
 
 _INV_SQRT2 = 1.0 / math.sqrt(2.0)
 MIX_ROLL = (-_INV_SQRT2, _INV_SQRT2, _INV_SQRT2, -_INV_SQRT2)
 MIX_PITCH = (_INV_SQRT2, -_INV_SQRT2, _INV_SQRT2, -_INV_SQRT2)
 MIX_YAW = (1.0, 1.0, -1.0, -1.0)
 _I_FADE_RAD_S = math.radians(400.0)
-
-
-def quat_from_euler_zyx(roll: float, pitch: float, yaw: float) -> Quat:
-    """ZYX Euler angles (rad) → unit quaternion (w, x, y, z), body → world."""
-    cr, sr = math.cos(roll * 0.5), math.sin(roll * 0.5)
-    cp, sp = math.cos(pitch * 0.5), math.sin(pitch * 0.5)
-    cy, sy = math.cos(yaw * 0.5), math.sin(yaw * 0.5)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
 
 
 @dataclass(slots=True)

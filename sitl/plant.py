@@ -41,9 +41,10 @@ from __future__ import annotations
 import math
 import random
 
-from sitl.attitude_control import InnerLoop, RateGains, quat_from_euler_zyx
+from companion.wire.frames import euler_from_quat, quat_from_euler
+from sitl.attitude_control import InnerLoop, RateGains
 from sitl.config import GRAVITY_M_S2, PlantConfig
-from sitl.plant_math import Quat, euler_zyx
+from sitl.plant_math import Quat
 
 __all__ = ["QuadPlant", "thrust_fraction", "thrust_norm_for_fraction"]
 
@@ -146,7 +147,7 @@ class QuadPlant:
         if math.isfinite(yaw_rad):
             self._yaw_sp = yaw_rad
         if self.rigid:
-            self._q_sp = quat_from_euler_zyx(self._roll_sp, self._pitch_sp, self._yaw_sp)
+            self._q_sp = quat_from_euler(self._roll_sp, self._pitch_sp, self._yaw_sp)
 
     def schedule_release(self) -> float | None:
         """Open the hook now; return the time (s) the payload will be free, ``None`` if none."""
@@ -339,7 +340,7 @@ class QuadPlant:
                 z = 0.0
                 vx = vy = vz = 0.0
                 p = q = r = 0.0
-                yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+                yaw = euler_from_quat(qw, qx, qy, qz)[2]
                 qw, qx, qy, qz = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
                 contact = True
         self.x_m, self.y_m, self.z_m = x, y, z
@@ -349,7 +350,7 @@ class QuadPlant:
         self.rates_rad_s = (p, q, r)
         self.rotor_cmd = u_sp
         self.body_torque_n_m = (tau_x, tau_y, tau_z)
-        self.roll_rad, self.pitch_rad, self.yaw_rad = euler_zyx(self.q)
+        self.roll_rad, self.pitch_rad, self.yaw_rad = euler_from_quat(*self.q)
         f_now = 0.25 * sum((1.0 - k) * c + k * c * c for c in u)
         self.rotor_speed_norm = math.sqrt(max(f_now, 0.0))
         self.in_contact = contact

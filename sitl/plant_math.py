@@ -7,9 +7,7 @@
 
 from __future__ import annotations
 
-import math
-
-__all__ = ["Quat", "euler_zyx", "quat_conj", "quat_mul", "rotate"]
+__all__ = ["Quat", "quat_conj", "quat_mul", "rotate"]
 
 Quat = tuple[float, float, float, float]
 
@@ -40,12 +38,3 @@ def rotate(q: Quat, v: tuple[float, float, float]) -> tuple[float, float, float]
     return (vx + w * tx + (y * tz - z * ty),
             vy + w * ty + (z * tx - x * tz),
             vz + w * tz + (x * ty - y * tx))
-
-
-def euler_zyx(q: Quat) -> tuple[float, float, float]:
-    """Roll, pitch, yaw (rad, ZYX) of a unit quaternion."""
-    w, x, y, z = q
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw

@@ -46,6 +46,7 @@ from typing import IO, Any, Literal
 
 import zenoh
 
+from companion.wire.frames import pose_to_ned
 from companion.wire.pose import Pose
 from companion.wire.session import open_session
 from sitl.faults import FaultInjector, dump_reply
@@ -319,16 +320,11 @@ class Px4SihRig:
                 self._send_vision(pose)
 
     def _send_vision(self, pose: Pose) -> None:
-        w, x, y, z = pose.qw, pose.qx, pose.qy, pose.qz
-        roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-        pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        n, e, d, roll, pitch, yaw = pose_to_ned(pose)
         cov = [math.nan] + [0.0] * 20  # unknown: PX4 takes EKF2_EVP_NOISE / EKF2_EVA_NOISE
-        # world FLU → NED: y and z flip; body FLU → FRD: pitch and yaw flip
         self.ground.send(
-            "vision_position_estimate_send",
-            pose.t_us, pose.x_m, -pose.y_m, -pose.z_m, roll, -pitch, -yaw, cov, 0,
-        )  # fmt: skip
+            "vision_position_estimate_send", pose.t_us, n, e, d, roll, pitch, yaw, cov, 0
+        )
 
     def _set_origin(self) -> None:
         # SIH's latitude and longitude, but altitude 0 m: with vision as its height reference
