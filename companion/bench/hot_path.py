@@ -40,6 +40,7 @@ import argparse
 import json
 import os
 import signal
+import struct
 import subprocess
 import sys
 import tempfile
@@ -163,6 +164,19 @@ def threads_breakdown(
     return sorted(rows, key=lambda r: -float(r["cpu_percent"]))
 
 
+#: The stand-in's parameters: a PX4 v1.16 set up for a mocap lab (docs/deployment.md), so the
+#: daemon's pre-flight checks pass; ``True``: INT32 (PX4 sends those byte-wise in the float).
+_STANDIN_PARAMS: dict[str, tuple[float, bool]] = {
+    "MPC_THR_HOVER": (0.5, False),
+    "EKF2_EV_CTRL": (11, True),
+    "EKF2_HGT_REF": (3, True),
+    "COM_OF_LOSS_T": (1.0, False),
+    "COM_OBL_RC_ACT": (5, True),
+    "PD_GRIPPER_TYPE": (0, True),
+    "PD_GRIPPER_TO": (1.0, False),
+}
+
+
 @dataclass
 class _StandIn:
     """pymavlink stand-in autopilot: heartbeats, command ACKs, param answers, setpoint times."""
@@ -208,8 +222,15 @@ class _StandIn:
                 mav.command_ack_send(msg.command, 0)
             elif kind == "PARAM_REQUEST_READ":
                 name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
-                if name.startswith("MPC_THR_HOVER"):
-                    mav.param_value_send(b"MPC_THR_HOVER", 0.5, 9, 1, 0)
+                name = name.rstrip("\x00")
+                if name in _STANDIN_PARAMS:
+                    value, is_int = _STANDIN_PARAMS[name]
+                    index = list(_STANDIN_PARAMS).index(name)
+                    if is_int:
+                        wire = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+                        mav.param_value_send(name.encode(), wire, 6, len(_STANDIN_PARAMS), index)
+                    else:
+                        mav.param_value_send(name.encode(), value, 9, len(_STANDIN_PARAMS), index)
 
 
 class _PoseStream:
