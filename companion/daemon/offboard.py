@@ -85,7 +85,7 @@ class OffboardEntry:
             async with asyncio.timeout(seq.stream_s + CONFIRM_TIMEOUT_S):
                 await self.vehicle.offboard_requested.wait()
             self.vehicle.offboard_requested.clear()
-            if seq.phase is not Phase.SWITCHING:  # disengaged while streaming
+            if not seq.controlling:  # disengaged while streaming
                 raise OffboardRefusedError("control stopped before the switch to offboard")
             await self.link.start_offboard()
             def confirmed() -> bool:
