@@ -203,7 +203,11 @@ def fly_excitation(
     wall0 = time.monotonic()
     comp = companion or CompanionConfig()
     comp = comp.model_copy(
-        update={"control": comp.control.model_copy(update={"mode": mode, "dob": DobSetting.NONE})}
+        update={
+            "control": comp.control.model_copy(
+                update={"mode": ActuationMode(mode), "dob": DobSetting.NONE}
+            )
+        }
     )
     v = SimVehicle(plant, autopilot="px4")
     hover = float(v.params.get("MPC_THR_HOVER"))

@@ -131,7 +131,8 @@ def run_experiment(
     plant = load_plant_config(cfg.plant_path)
     plant_values = plant.model_dump(mode="json")
     comp = CompanionConfig()
-    comp = comp.model_copy(update={"control": comp.control.model_copy(update={"mode": cfg.mode})})
+    control = comp.control.model_copy(update={"mode": ActuationMode(cfg.mode)})
+    comp = comp.model_copy(update={"control": control})
     steps = _Steps(cfg, say)
 
     # 1. identification: excitation flight of the empty vehicle (no payload hooked)

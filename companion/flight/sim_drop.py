@@ -111,7 +111,11 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
     plant = PlantConfig.model_validate(plant.model_dump())
     comp = cfg.companion or CompanionConfig()
     comp = comp.model_copy(
-        update={"control": comp.control.model_copy(update={"mode": cfg.mode, "dob": cfg.dob})}
+        update={
+            "control": comp.control.model_copy(
+                update={"mode": ActuationMode(cfg.mode), "dob": DobSetting(cfg.dob)}
+            )
+        }
     )
     v = SimVehicle(plant, autopilot="px4")
     hover = float(v.params.get("MPC_THR_HOVER"))
