@@ -45,6 +45,7 @@ __all__ = [
     "free_udp_port",
     "running_sitl",
     "stop_process",
+    "vehicle_process",
     "wait_for_line",
 ]
 
@@ -178,6 +179,39 @@ class SitlHandle:
 
 
 @contextlib.contextmanager
+def vehicle_process(
+    cmd: list[str],
+    *,
+    what: str,
+    stderr_path: Path,
+    env: Mapping[str, str] | None,
+    ready_timeout_s: float,
+    stop_timeout_s: float,
+    log_tail_chars: int = 6000,
+) -> Iterator[tuple[subprocess.Popen[str], str]]:
+    """Run a vehicle process (``cmd``, stderr to ``stderr_path``) until its ``SITL ready``
+    line, yield ``(process, ready line)``, then stop it (SIGTERM, SIGKILL after
+    ``stop_timeout_s``). No ready line within ``ready_timeout_s`` (s): :class:`SitlStartError`
+    with the end of its stderr, naming ``what``."""
+    with stderr_path.open("w", encoding="utf-8") as stderr_fh:
+        proc = subprocess.Popen(
+            cmd, cwd=_ROOT, env=child_env(env), stdout=subprocess.PIPE, stderr=stderr_fh,
+            text=True,
+        )  # fmt: skip
+    try:
+        ready_line = wait_for_line(proc, READY_PREFIX, ready_timeout_s)
+        if ready_line is None:
+            log = stderr_path.read_text(encoding="utf-8", errors="replace")
+            raise SitlStartError(
+                f"{what} did not print its ready line within {ready_timeout_s:.0f} s; "
+                f"exit status {proc.poll()}; stderr:\n{log[-log_tail_chars:]}"
+            )
+        yield proc, ready_line
+    finally:
+        stop_process(proc, stop_timeout_s)
+
+
+@contextlib.contextmanager
 def running_sitl(
     *,
     autopilot: str = "px4",
@@ -234,19 +268,14 @@ def running_sitl(
             cmd.append("--hover-thrust-estimator")
         cmd += list(extra_args)
         err_path = tmp_dir / "sitl-stderr.log" if stderr_path is None else stderr_path
-        with err_path.open("w", encoding="utf-8") as stderr_fh:
-            proc = subprocess.Popen(
-                cmd, cwd=_ROOT, env=child_env(env), stdout=subprocess.PIPE, stderr=stderr_fh,
-                text=True,
-            )  # fmt: skip
-        try:
-            ready_line = wait_for_line(proc, READY_PREFIX, ready_timeout_s)
-            if ready_line is None:
-                log = err_path.read_text(encoding="utf-8", errors="replace")
-                raise SitlStartError(
-                    f"SITL did not print its ready line within {ready_timeout_s:.0f} s; "
-                    f"exit status {proc.poll()}; stderr:\n{log}"
-                )
+        with vehicle_process(
+            cmd,
+            what="SITL",
+            stderr_path=err_path,
+            env=env,
+            ready_timeout_s=ready_timeout_s,
+            stop_timeout_s=stop_timeout_s,
+        ) as (proc, ready_line):
             yield SitlHandle(
                 mavlink_api_port=api_port,
                 gcs_port=gcs_port,
@@ -259,5 +288,3 @@ def running_sitl(
                 stderr_path=err_path,
                 ready_line=ready_line,
             )
-        finally:
-            stop_process(proc, stop_timeout_s)

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import subprocess
 import sys
 import tempfile
 import time
@@ -28,20 +27,10 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from sitl.process import (
-    READY_PREFIX,
-    SitlHandle,
-    SitlStartError,
-    child_env,
-    free_tcp_port,
-    free_udp_port,
-    stop_process,
-    wait_for_line,
-)
+from sitl.process import SitlHandle, free_tcp_port, free_udp_port, vehicle_process
 
 __all__ = ["query_state", "running_px4_sih", "wait_px4_ready"]
 
-_ROOT = Path(__file__).resolve().parents[2]
 
 
 @contextlib.contextmanager
@@ -104,19 +93,14 @@ def running_px4_sih(
             cmd += ["--truth-log", str(truth_log)]
         cmd += list(extra_args)
         err_path = tmp_dir / "px4sih-stderr.log" if stderr_path is None else stderr_path
-        with err_path.open("w", encoding="utf-8") as stderr_fh:
-            proc = subprocess.Popen(
-                cmd, cwd=_ROOT, env=child_env(env), stdout=subprocess.PIPE, stderr=stderr_fh,
-                text=True,
-            )  # fmt: skip
-        try:
-            ready_line = wait_for_line(proc, READY_PREFIX, ready_timeout_s)
-            if ready_line is None:
-                log = err_path.read_text(encoding="utf-8", errors="replace")
-                raise SitlStartError(
-                    f"PX4 SIH rig did not print its ready line within {ready_timeout_s:.0f} s; "
-                    f"exit status {proc.poll()}; stderr:\n{log[-6000:]}"
-                )
+        with vehicle_process(
+            cmd,
+            what="PX4 SIH rig",
+            stderr_path=err_path,
+            env=env,
+            ready_timeout_s=ready_timeout_s,
+            stop_timeout_s=stop_timeout_s,
+        ) as (proc, ready_line):
             yield SitlHandle(
                 mavlink_api_port=api_port,
                 gcs_port=gcs_port,
@@ -129,8 +113,6 @@ def running_px4_sih(
                 stderr_path=err_path,
                 ready_line=ready_line,
             )
-        finally:
-            stop_process(proc, stop_timeout_s)
 
 
 def query_state(session: Any, handle: SitlHandle, timeout_s: float = 5.0) -> dict[str, Any]:
