@@ -66,10 +66,10 @@ class _FakeLog:
 def test_limits_logged_as_events() -> None:
     """The daemon's recorder writes /event kind=limit state=on when a limit starts firing and
     state=off when it stops."""
-    from companion.daemon.recording import DaemonRecorder
+    from companion.flightlog.recorder import FlightRecorder
 
     fake = _FakeLog()
-    rec = DaemonRecorder(fake)
+    rec = FlightRecorder(fake)
     law = _law()
     for k in range(50):
         rec.log_limits(k * 0.01, law.step(-2.0, (0.0, 0.0), k * 0.01))

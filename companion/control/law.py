@@ -51,14 +51,15 @@ __all__ = [
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class XyHoldGains:
-    """The thrust mode's xy position hold (PX4 MPC_XY_* defaults): P on position (1/s), PID on
-    velocity (1/s², 1/s³ and 1/s), velocity setpoint limit (m/s)."""
+    """The thrust mode's xy position hold: P on position (1/s), PID on velocity (1/s², 1/s³ and
+    1/s), velocity setpoint limit (m/s). Values come from the daemon's config (``[control]``
+    ``xy_*``, PX4's MPC_XY_* defaults), the one place they are set."""
 
-    p: float = 0.95
-    vel_p: float = 1.8
-    vel_i: float = 0.4
-    vel_d: float = 0.2
-    vel_max_m_s: float = 1.0
+    p: float
+    vel_p: float
+    vel_i: float
+    vel_d: float
+    vel_max_m_s: float
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -69,17 +70,18 @@ class LawConfig:
     limits of d̂ in DOB-channel units (normalised thrust or metres); ``thrust_min`` /
     ``thrust_max``: the collective thrust command's limits (normalised 0..1);
     ``max_tilt_deg``: the xy hold's tilt limit; ``default_alt_m``: the altitude reference
-    before one is set (m); ``window_s``: the drop window recorded from the release (s).
+    before one is set (m); ``window_s``: the drop window recorded from the release (s). Built by
+    :meth:`companion.config.CompanionConfig.law_config`, which holds the defaults.
     """
 
     mode: ActuationMode
     dob_limits: DobLimits
-    xy: XyHoldGains = XyHoldGains()
-    thrust_min: float = 0.12
-    thrust_max: float = 0.9
-    max_tilt_deg: float = 10.0
-    default_alt_m: float = 1.0
-    window_s: float = 7.7
+    xy: XyHoldGains
+    thrust_min: float
+    thrust_max: float
+    max_tilt_deg: float
+    default_alt_m: float
+    window_s: float
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -22,10 +22,10 @@ from companion.daemon.hover import HoverDetector
 from companion.daemon.mocap_input import MocapInput
 from companion.daemon.offboard import OffboardEntry, OffboardRefusedError
 from companion.daemon.payload import PayloadTracker
-from companion.daemon.recording import DaemonRecorder
 from companion.daemon.vehicle_link import VehicleLink
 from companion.daemon.watchdog import Watchdog
 from companion.flight.sequencer import FlightSequencer
+from companion.flightlog.recorder import FlightRecorder
 from companion.tasks import wait_until
 from companion.wire.mission import (
     DropRequest,
@@ -63,7 +63,7 @@ class MissionCommands:
         slot: CommandSlot,
         drops: DropSequence,
         watchdog: Watchdog,
-        recorder: DaemonRecorder,
+        recorder: FlightRecorder,
         log_path: Path | None,
         preflight_findings: list[preflight.Finding],
     ) -> None:

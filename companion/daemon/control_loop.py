@@ -12,11 +12,11 @@ from companion.config import CompanionConfig
 from companion.daemon.failsafe import Failsafe
 from companion.daemon.hover import HoverDetector
 from companion.daemon.mocap_input import MocapInput
-from companion.daemon.recording import DaemonRecorder
 from companion.daemon.vehicle_link import VehicleLink
 from companion.daemon.watchdog import Watchdog
 from companion.flight.sequencer import FlightSequencer, Phase
 from companion.flight.vehicle import Frame
+from companion.flightlog.recorder import FlightRecorder
 
 __all__ = ["ControlLoop"]
 
@@ -39,7 +39,7 @@ class ControlLoop:
         failsafe: Failsafe,
         hover: HoverDetector,
         watchdog: Watchdog,
-        recorder: DaemonRecorder,
+        recorder: FlightRecorder,
     ) -> None:
         self.config = config
         self.mocap = mocap

@@ -52,11 +52,11 @@ from companion.daemon.failsafe import Failsafe
 from companion.daemon.flight_vehicle import MavsdkFlightVehicle
 from companion.daemon.hover import HoverDetector
 from companion.daemon.payload import PayloadTracker
-from companion.daemon.recording import DaemonRecorder
 from companion.daemon.state_store import PayloadState, StateStoreError
 from companion.daemon.vehicle_link import VehicleLink
 from companion.errors import OutOfRangeError
 from companion.flight.sequencer import FlightSequencer
+from companion.flightlog.recorder import FlightRecorder
 from companion.metrics import compute_drop_metrics
 from companion.wire.mission import DobSetting, ReplyCode, aborted, refuse
 
@@ -90,7 +90,7 @@ class DropSequence:
         hover: HoverDetector,
         payload: PayloadTracker,
         slot: CommandSlot,
-        recorder: DaemonRecorder,
+        recorder: FlightRecorder,
         learning: LearningSignalSource | None,
         log_path: Path | None,
     ) -> None:

@@ -21,9 +21,9 @@ import time
 from companion.config import CompanionConfig
 from companion.daemon.mocap_input import MocapInput
 from companion.daemon.offboard import OffboardEntry
-from companion.daemon.recording import DaemonRecorder
 from companion.daemon.vehicle_link import VehicleLink
 from companion.flight.sequencer import FlightSequencer
+from companion.flightlog.recorder import FlightRecorder
 
 __all__ = ["Failsafe"]
 
@@ -42,7 +42,7 @@ class Failsafe:
         sequencer: FlightSequencer,
         mocap: MocapInput,
         offboard: OffboardEntry,
-        recorder: DaemonRecorder,
+        recorder: FlightRecorder,
     ) -> None:
         self.config = config
         self.link = link

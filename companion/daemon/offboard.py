@@ -11,9 +11,9 @@ from companion.config import CompanionConfig
 from companion.daemon import preflight
 from companion.daemon.flight_vehicle import MavsdkFlightVehicle
 from companion.daemon.mocap_input import MocapInput
-from companion.daemon.recording import DaemonRecorder
 from companion.daemon.vehicle_link import VehicleLink
 from companion.flight.sequencer import FlightSequencer, Phase
+from companion.flightlog.recorder import FlightRecorder
 from companion.tasks import wait_until
 
 __all__ = ["OffboardEntry", "OffboardRefusedError"]
@@ -45,7 +45,7 @@ class OffboardEntry:
         vehicle: MavsdkFlightVehicle,
         link: VehicleLink,
         mocap: MocapInput,
-        recorder: DaemonRecorder,
+        recorder: FlightRecorder,
     ) -> None:
         self.config = config
         self.sequencer = sequencer

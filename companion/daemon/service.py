@@ -48,12 +48,13 @@ from companion.daemon.mission_api import MissionApiServer
 from companion.daemon.mocap_input import MocapInput
 from companion.daemon.offboard import OffboardEntry
 from companion.daemon.payload import PayloadTracker
-from companion.daemon.recording import DaemonRecorder, run_telemetry
+from companion.daemon.recording import run_telemetry
 from companion.daemon.state_store import StateStore
 from companion.daemon.vehicle_link import VehicleLink
 from companion.daemon.watchdog import SystemdNotifier, Watchdog
 from companion.flight.sequencer import FlightSequencer
 from companion.flightlog import FlightLogWriter
+from companion.flightlog.recorder import FlightRecorder
 from companion.tasks import AsyncResource, cancel_and_wait
 from companion.wire.session import open_session
 
@@ -112,7 +113,7 @@ class CompanionService(AsyncResource):
                 overwrite=True,
             )
         )
-        recorder = DaemonRecorder(writer)
+        recorder = FlightRecorder(writer)
         link = await st.enter_async_context(VehicleLink(config=cfg))
         findings = link.check_connect()
         for f in findings:

@@ -5,7 +5,8 @@ process at the law's sample time, faster than real time, flown by the flight seq
 ``SimVehicle`` (its MAVLink-level entry points, no sockets); :class:`SimFlight` steps the
 simulation, hands every step's mocap frames to the sequencer and runs the actions a flight
 script scheduled, before that step's control; :class:`SimRecorder` keeps every message in
-memory and optionally writes the same MCAP topics the daemon writes.
+memory and optionally writes the same MCAP topics the daemon writes (through the same
+:class:`~companion.flightlog.recorder.FlightRecorder`).
 """
 
 from __future__ import annotations
@@ -15,9 +16,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from companion.control.law import ControlLaw, ControlOutput, Setpoint
+from companion.control.law import ControlLaw, Setpoint
 from companion.flight.sequencer import FlightSequencer, Phase
 from companion.flight.vehicle import Frame
+from companion.flightlog.recorder import FlightRecorder
 from companion.wire.frames import quat_from_euler
 from companion.wire.pose import Pose
 from sitl import mav
@@ -101,8 +103,8 @@ def telemetry_record(v: SimVehicle) -> dict[str, Any]:
 
 class SimRecorder:
     """Keeps every message in memory (per topic) and, if a path is given, writes the MCAP
-    log; as the sequencer's recorder it logs ``/setpoint`` (commanded frames), ``/dob`` and
-    ``/pose`` (the daemon's topics and fields)."""
+    log; :class:`SimFlight` logs the sequencer's samples into it through the daemon's
+    :class:`~companion.flightlog.recorder.FlightRecorder`."""
 
     def __init__(self, path: Path | None = None, config_snapshot: dict[str, Any] | None = None):
         self.messages: dict[str, list[dict[str, Any]]] = {}
@@ -125,14 +127,6 @@ class SimRecorder:
         self.messages.setdefault(topic, []).append(msg)
         if self._writer is not None:
             self._writer.write(topic, t_s, msg)
-
-    def on_pose(self, frame: Frame) -> None:
-        self.write("/pose", frame.t_s, frame.pose.to_log())
-
-    def on_control(self, frame: Frame, out: ControlOutput, *, commanded: bool) -> None:
-        if commanded:
-            self.write("/setpoint", frame.t_s, out.setpoint.to_log())
-        self.write("/dob", frame.t_s, out.dob.to_log())
 
     def close(self) -> None:
         if self._writer is not None:
@@ -166,7 +160,10 @@ class SimFlight:
         self.law = law
         self.recorder = recorder
         self.sequencer = FlightSequencer(
-            law=law, vehicle=self.vehicle, recorder=recorder, on_phase=on_phase
+            law=law,
+            vehicle=self.vehicle,
+            recorder=None if recorder is None else FlightRecorder(recorder),
+            on_phase=on_phase,
         )
         self.release_ack: int | None = None
         self._actions: list[tuple[float, Action]] = []

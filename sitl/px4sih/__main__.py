@@ -34,7 +34,7 @@ from pathlib import Path
 from types import FrameType
 
 from companion.wire.session import DEFAULT_SITL_ZENOH_ENDPOINT
-from sitl.px4sih.launcher import PX4_SITL_DIR_ENV, Px4StartError, px4_sitl_dir
+from sitl.px4sih.launcher import Px4StartError, start_rig_command
 from sitl.px4sih.rig import Px4SihRig, RigConfig
 
 _log = logging.getLogger("sitl.px4sih")
@@ -112,12 +112,8 @@ def _check(args: argparse.Namespace) -> str | None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the rig until SIGTERM/SIGINT; return the exit status."""
     args = build_parser().parse_args(argv)
-    level = (logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
-    logging.basicConfig(level=level, stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")  # fmt: skip
-    sitl_dir = px4_sitl_dir()
+    sitl_dir = start_rig_command(args.verbose)
     if sitl_dir is None:
-        _log.error("%s must name a PX4 SITL build directory (with bin/px4)", PX4_SITL_DIR_ENV)
         return 2
     problem = _check(args)
     if problem:

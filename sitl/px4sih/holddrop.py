@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from sitl.process import free_tcp_port
-from sitl.px4sih.launcher import PX4_SITL_DIR_ENV, px4_sitl_dir
+from sitl.px4sih.launcher import start_rig_command
 from sitl.px4sih.peak import release_peak
 from sitl.px4sih.rig import Px4SihRig, RigConfig
 
@@ -135,12 +135,8 @@ def fly(args: argparse.Namespace, sitl_dir: Path, work: Path) -> dict[str, Any]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    level = (logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
-    logging.basicConfig(level=level, stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")  # fmt: skip
-    sitl_dir = px4_sitl_dir()
+    sitl_dir = start_rig_command(args.verbose)
     if sitl_dir is None:
-        print(f"{PX4_SITL_DIR_ENV} must name a PX4 SITL build (bin/px4)", file=sys.stderr)
         return 2
     with tempfile.TemporaryDirectory(prefix="px4-holddrop-") as tmp:
         work = args.work_dir or Path(tmp)

@@ -33,6 +33,7 @@ __all__ = [
     "Px4Process",
     "Px4StartError",
     "px4_sitl_dir",
+    "start_rig_command",
 ]
 
 _log = logging.getLogger(__name__)
@@ -56,6 +57,18 @@ def px4_sitl_dir(env: Mapping[str, str] | None = None) -> Path | None:
         return None
     path = Path(value)
     return path if (path / "bin" / "px4").is_file() else None
+
+
+def start_rig_command(verbose: int) -> Path | None:
+    """The common start of the rig's commands: logging at the ``-v`` level on stderr, and the
+    PX4 build directory (``None``, with the error logged, if ``PX4_SITL_DIR`` names none)."""
+    level = (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
+    logging.basicConfig(level=level, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")  # fmt: skip
+    sitl_dir = px4_sitl_dir()
+    if sitl_dir is None:
+        _log.error("%s must name a PX4 SITL build directory (with bin/px4)", PX4_SITL_DIR_ENV)
+    return sitl_dir
 
 
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
