@@ -108,6 +108,15 @@ def _takeoff(d: DaemonHandle) -> None:
     assert st["failsafe"] is None, st
 
 
+def _hovering_in_offboard(d: DaemonHandle) -> DaemonHandle:
+    """The state each test starts from; a test that failed half-way leaves the next one
+    a fresh take-off rather than its own failure."""
+    st = d.status()
+    if not (st["controlling"] and st["flight_mode"] == "OFFBOARD"):
+        _takeoff(d)
+    return d
+
+
 def _alt_error_m(d: DaemonHandle) -> float:
     state = d.sitl_state()
     return abs(-float(state["position_ned_m"][2]) - 1.0)
@@ -142,7 +151,7 @@ def test_faults_ready_and_short_mocap_dropout(flight: FaultFlight) -> None:
 def test_faults_malformed_pose_flood(flight: FaultFlight) -> None:
     """2 s of garbage poses at 1 kHz: counted by reason and ignored; the vehicle keeps
     hovering in offboard within tolerance."""
-    d = flight.d
+    d = _hovering_in_offboard(flight.d)
     before = d.status()["mocap"]["malformed_total"]
     t_wall = time.time()
     d.fault({"fault": "malformed_poses", "duration_s": 2.0, "rate_hz": 1000.0})
@@ -162,8 +171,13 @@ def test_faults_malformed_pose_flood(flight: FaultFlight) -> None:
 
 def test_faults_mavlink_packet_loss_20pct(flight: FaultFlight) -> None:
     """20 % MAVLink loss for 5 s both ways: setpoints at 100 Hz keep the autopilot's
-    offboard-loss timer (1 s) far from firing, so the vehicle stays in offboard and hovers."""
-    d = flight.d
+    offboard-loss timer (1 s) far from firing, so the vehicle stays in offboard and hovers.
+
+    HEARTBEAT comes at 1 Hz, and MAVSDK counts a link lost after 3 s without one: two
+    heartbeats lost in a row (4 % a pair at 20 % loss) can end the link. The daemon must
+    then take the link-lost path (stop commanding, no offboard resumed) instead."""
+    d = _hovering_in_offboard(flight.d)
+    before = d.status()
     t_wall = time.time()
     d.fault({"fault": "mavlink_loss", "fraction": 0.2, "duration_s": 5.0})
     errors = []
@@ -176,8 +190,14 @@ def test_faults_mavlink_packet_loss_20pct(flight: FaultFlight) -> None:
         for e in d.sitl.read_events()
         if e.get("kind") == "offboard_loss_failsafe" and e["wall_t_s"] >= t_wall
     ]
-    assert "hold" not in _mode_events(d, t_wall)
     st = d.status()
+    if st["reconnects"] > before["reconnects"] or not st["link_up"]:
+        assert not st["controlling"], st
+        assert "offboard" not in _mode_events(d, t_wall), "offboard resumed"
+        assert _wait(lambda: d.status()["link_up"], 4.0)
+        _takeoff(d)
+        return
+    assert "hold" not in _mode_events(d, t_wall)
     assert st["controlling"], st
     assert st["failsafe"] is None, st
     assert st["flight_mode"] == "OFFBOARD", st
@@ -189,7 +209,7 @@ def test_faults_mavlink_packet_loss_20pct(flight: FaultFlight) -> None:
 def test_faults_long_mocap_dropout_failsafe(flight: FaultFlight) -> None:
     """A 1 s mocap dropout: stale-mocap failsafe (offboard stop → hold), logged and on the
     status API; no setpoint computed from stale data (none while no pose arrived)."""
-    d = flight.d
+    d = _hovering_in_offboard(flight.d)
     t_wall = time.time()
     d.fault({"fault": "mocap_dropout", "duration_s": 1.0})
     assert _wait(lambda: d.sitl_state()["flight_mode"] == "hold", 4.0)
@@ -205,7 +225,7 @@ def test_faults_long_mocap_dropout_failsafe(flight: FaultFlight) -> None:
 def test_faults_link_cut_3s(flight: FaultFlight) -> None:
     """A 3 s MAVLink cut: the autopilot's offboard-loss failsafe holds the vehicle; the
     daemon stops commanding and does not resume offboard after the link is back."""
-    d = flight.d
+    d = _hovering_in_offboard(flight.d)
     t_wall = time.time()
     d.fault({"fault": "link_cut", "duration_s": 3.0})
     assert _wait(
@@ -230,7 +250,7 @@ def test_faults_watchdog_stall(flight: FaultFlight) -> None:
     resume after (under systemd, WatchdogSec would restart the daemon). Meanwhile MAVSDK
     keeps re-sending the last setpoint at 20 Hz, so the autopilot stays in offboard (its
     offboard-loss timer is fed); the vehicle stays airborne and the loop takes over again."""
-    d = flight.d
+    d = _hovering_in_offboard(flight.d)
     r = d.query("debug_stall", {"duration_s": 1.5})
     assert r["accepted"], r
     t0 = time.monotonic()
@@ -257,7 +277,7 @@ def test_faults_sigterm_mid_hover(flight: FaultFlight) -> None:
     """SIGTERM while hovering in offboard: STOPPING=1, control handed back (hold), exit 0
     within 2 s; the log is finished and holds every failsafe of this module, and every
     setpoint was computed from a pose that had just arrived."""
-    d = flight.d
+    d = _hovering_in_offboard(flight.d)
     t_wall = time.time()
     dt_s = d.sigterm()
     assert dt_s <= 2.0, dt_s
