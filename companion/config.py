@@ -51,7 +51,6 @@ __all__ = [
 ]
 
 
-
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -96,6 +95,34 @@ class MocapConfig(_Model):
     #: from the companion's clock means the two clocks are not synchronised; such a pose is
     #: stamped with its forwarding time instead (no latency compensation), seconds.
     max_capture_skew_s: float = Field(0.5, gt=0.0, le=10.0)
+
+    # The receive gate (companion.daemon.mocap_gate): which well-formed poses the control loop
+    # may use. Sender times are judged against the companion's monotonic receive clock, never
+    # against each other alone, so no single frame can lock the stream out.
+    #: A pose whose sender time is further than this from the receive-time estimate (the
+    #: tracked sender-minus-receive clock offset) is refused ``future`` or ``late``, seconds.
+    timestamp_window_s: float = Field(0.25, gt=0.0, le=10.0)
+    #: Consecutive mutually consistent poses, with none accepted meanwhile, after which the
+    #: gate re-anchors to them (a clock step on the mocap host, or a real position change
+    #: beyond the jump gate); counted and alarmed. 10 frames = 0.1 s at 100 Hz, under the
+    #: stale-mocap timeout.
+    reanchor_frames: int = Field(10, ge=2, le=1000)
+    #: Consistent poses needed before the first one is used (so one forged frame cannot be
+    #: the anchor).
+    acquire_frames: int = Field(3, ge=1, le=1000)
+    #: Jump gate: a pose further than this from where the last accepted pose and velocity
+    #: put it, plus half of ``max_accel_m_s2`` times the elapsed time squared, is refused
+    #: ``jump``, metres (at 100 Hz and 2 g a real pose is within ~1 mm of the prediction).
+    max_jump_m: float = Field(0.1, gt=0.0)
+    #: Largest acceleration the jump gate allows for, m/s² (2 g); it widens the gate after a
+    #: dropout, so a vehicle that moved while untracked is re-acquired.
+    max_accel_m_s2: float = Field(20.0, gt=0.0)
+    #: A pose implying a speed above this since the last accepted one is refused ``speed``,
+    #: m/s.
+    max_speed_m_s: float = Field(8.0, gt=0.0)
+    #: The accepted-pose rate may differ from the design's 1/Ts (``control.sample_time_s``)
+    #: by this fraction before ``status`` and the log warn.
+    rate_tolerance: float = Field(0.05, gt=0.0, lt=1.0)
 
 
 class ControlConfig(_Model):

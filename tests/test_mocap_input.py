@@ -12,6 +12,7 @@ from collections.abc import Iterator
 import pytest
 import zenoh
 
+from companion.config import MocapConfig
 from companion.daemon.mocap_input import MocapInput, classify
 from companion.wire.pose import Pose, encode_pose
 from companion.wire.session import open_session
@@ -58,10 +59,12 @@ def test_mocap_input_classify_reasons() -> None:
 async def test_mocap_input_malformed_counted_and_ignored(
     sessions: tuple[zenoh.Session, zenoh.Session],
 ) -> None:
-    """Good poses arrive as Pose objects; wrong size, bad magic, NaN, backwards and duplicate
-    records are counted per reason and never delivered."""
+    """Good poses arrive as Pose objects; wrong size, bad magic and NaN records are counted
+    per reason as malformed, backwards, duplicate and far-future ones as gated; none is
+    delivered."""
     pub_session, sub_session = sessions
-    async with MocapInput(session=sub_session, key=KEY) as mocap:
+    cfg = MocapConfig(acquire_frames=1)
+    async with MocapInput(session=sub_session, key=KEY, config=cfg) as mocap:
         pub = pub_session.declare_publisher(KEY)
         await asyncio.sleep(0.5)  # let the subscription propagate
         t0 = time.time_ns() // 1000
@@ -75,22 +78,19 @@ async def test_mocap_input_malformed_counted_and_ignored(
             encode_pose(_pose(3, t0 + 20_000, z_m=math.nan)),  # NaN
             encode_pose(_pose(4, t0 - 10_000)),  # backwards in time
             encode_pose(_pose(1, t0 + 30_000)),  # duplicate seq
+            encode_pose(_pose(6, t0 + 3_600_000_000)),  # an hour ahead
         ):
             pub.put(payload)
-        pub.put(encode_pose(_pose(5, t0 + 40_000, z_m=1.5)))
+        pub.put(encode_pose(_pose(5, t0 + 40_000, z_m=1.05)))
         (nxt,) = await mocap.wait_poses(timeout_s=2.0)
         assert nxt.pose.seq == 5
-        assert nxt.pose.z_m == 1.5
+        assert nxt.pose.z_m == 1.05
         stats = mocap.stats()
         assert stats["accepted"] == 2
-        m = stats["malformed"]
-        assert (m["size"], m["magic"], m["non_finite"], m["backwards"], m["duplicate"]) == (
-            1,
-            1,
-            1,
-            1,
-            1,
-        )
+        m, g = stats["malformed"], stats["gated"]
+        assert (m["size"], m["magic"], m["non_finite"]) == (1, 1, 1)
+        assert (g["backwards"], g["duplicate"], g["future"]) == (1, 1, 1)
+        assert stats["malformed_total"] == 3 and stats["gated_total"] == 3
         assert mocap.age_s() < 1.0
         assert await mocap.wait_poses(timeout_s=0.05) == []
         pub.undeclare()
@@ -102,7 +102,8 @@ async def test_mocap_input_backlog_in_order_bounded(
     """Frames that arrive while the consumer is busy are all handed over, oldest first (the
     controller steps each one); beyond max_backlog the oldest are counted superseded."""
     pub_session, sub_session = sessions
-    async with MocapInput(session=sub_session, key=KEY, max_backlog=4) as mocap:
+    cfg = MocapConfig(acquire_frames=1)
+    async with MocapInput(session=sub_session, key=KEY, max_backlog=4, config=cfg) as mocap:
         pub = pub_session.declare_publisher(KEY)
         await asyncio.sleep(0.5)
         t0 = time.time_ns() // 1000
@@ -110,8 +111,9 @@ async def test_mocap_input_backlog_in_order_bounded(
             pub.put(encode_pose(_pose(seq, t0 + seq * 10_000)))
         await asyncio.sleep(0.3)  # the consumer is busy: three frames queue up
         assert [rp.pose.seq for rp in await mocap.wait_poses(timeout_s=1.0)] == [1, 2, 3]
+        t1 = time.time_ns() // 1000
         for seq in range(4, 11):  # seven frames into a backlog of four
-            pub.put(encode_pose(_pose(seq, t0 + seq * 10_000)))
+            pub.put(encode_pose(_pose(seq, t1 + seq * 10_000)))
         await asyncio.sleep(0.3)
         assert [rp.pose.seq for rp in await mocap.wait_poses(timeout_s=1.0)] == [7, 8, 9, 10]
         stats = mocap.stats()

@@ -11,6 +11,7 @@ from typing import Any
 
 import pytest
 
+from companion.config import MocapConfig
 from companion.daemon.mocap_input import MocapInput
 from companion.wire.pose import Pose, encode_pose
 
@@ -42,22 +43,32 @@ class _FakeSession:
         self.callback = None
 
     def publish(self, seq: int, delay_s: float = 0.0) -> threading.Thread:
-        data = encode_pose(Pose(seq=seq, t_us=1000 * seq, x_m=0.0, y_m=0.0, z_m=1.0))
-
         def run() -> None:
             time.sleep(delay_s)
             assert self.callback is not None
-            self.callback(_Sample(data))
+            t_us = time.time_ns() // 1000  # stamped when sent, as a bridge would
+            self.callback(_Sample(encode_pose(Pose(seq=seq, t_us=t_us, x_m=0, y_m=0, z_m=1))))
 
         t = threading.Thread(target=run)
         t.start()
         return t
 
 
+def _input(session: _FakeSession) -> MocapInput:
+    """These tests are about the wait, not the gate: every pose is used from the first, at
+    up to 1 kHz."""
+    return MocapInput(
+        session=session,  # type: ignore[arg-type]
+        key="k",
+        config=MocapConfig(acquire_frames=1),
+        sample_time_s=0.001,
+    )
+
+
 async def test_wait_poses_timeout_after_many_short_waits() -> None:
     """After 30 waits ended by poses, a wait with no pose still times out on time."""
     session = _FakeSession()
-    async with MocapInput(session=session, key="k") as mocap:  # type: ignore[arg-type]
+    async with _input(session) as mocap:
         for seq in range(1, 31):
             t = session.publish(seq, delay_s=0.003)
             (rp,) = await mocap.wait_poses(timeout_s=0.2)
@@ -72,7 +83,7 @@ async def test_wait_poses_timeout_after_many_short_waits() -> None:
 async def test_wait_poses_returns_at_once_with_a_backlog() -> None:
     """Poses that came while nobody waited are returned without waiting, oldest first."""
     session = _FakeSession()
-    async with MocapInput(session=session, key="k") as mocap:  # type: ignore[arg-type]
+    async with _input(session) as mocap:
         for seq in (1, 2, 3):
             session.publish(seq).join()
         await asyncio.sleep(0.05)  # the call_soon_threadsafe hand-offs run
@@ -85,7 +96,7 @@ async def test_wait_poses_returns_at_once_with_a_backlog() -> None:
 async def test_wait_poses_woken_empty_and_single_consumer() -> None:
     """wake() ends a pending wait with no pose; a second concurrent wait is refused."""
     session = _FakeSession()
-    async with MocapInput(session=session, key="k") as mocap:  # type: ignore[arg-type]
+    async with _input(session) as mocap:
         task = asyncio.create_task(mocap.wait_poses(timeout_s=5.0))
         await asyncio.sleep(0.02)
         with pytest.raises(RuntimeError):
@@ -97,7 +108,7 @@ async def test_wait_poses_woken_empty_and_single_consumer() -> None:
 async def test_wait_poses_cancelled_then_usable() -> None:
     """A cancelled wait leaves the input usable: the next wait gets the next pose."""
     session = _FakeSession()
-    async with MocapInput(session=session, key="k") as mocap:  # type: ignore[arg-type]
+    async with _input(session) as mocap:
         task = asyncio.create_task(mocap.wait_poses(timeout_s=5.0))
         await asyncio.sleep(0.02)
         task.cancel()

@@ -14,9 +14,12 @@ reason             meaning
 ``non_finite``     NaN or infinity in a position or quaternion field
 ``quaternion``     quaternion not of unit norm
 ``not_valid``      the publisher flagged the frame invalid (tracking lost)
-``backwards``      capture timestamp earlier than the last accepted pose
-``duplicate``      same sequence number or timestamp as the last accepted pose
 =================  =========================================================
+
+A well-formed pose then passes the receive gate (:class:`~companion.daemon.mocap_gate.MocapGate`:
+sender time against the monotonic receive clock, a position/velocity jump gate, the design
+rate), which counts what it refuses per reason (``gated`` in :meth:`MocapInput.stats`); a
+refused pose is never delivered, so it never steps the law nor reaches the autopilot.
 
 The consumer (the control loop) is event-driven: :meth:`MocapInput.wait_poses` returns every
 pose not yet taken, oldest first, so a discrete-time controller steps once per mocap frame even
@@ -24,6 +27,25 @@ when two frames arrive together (zenoh batches, a busy core); the loop commands 
 The backlog is bounded (``max_backlog`` frames, default 8 = 80 ms at 100 Hz): a consumer that
 falls further behind loses the oldest, counted as ``superseded``. :meth:`MocapInput.age_s` is
 the stale-mocap failsafe's input.
+
+While entered, a monitor task checks the stream once a second (off the per-pose path) and
+raises alarms, each logged (warning) and written to the flight log as a ``mocap_alarm`` event
+when it starts, at most every :data:`ALARM_REPEAT_S` while it lasts, and when it ends; the
+active ones are in :meth:`MocapInput.stats` (``alarms``):
+
+====================  ===========================================================
+alarm                 raised when, over the last second
+====================  ===========================================================
+``second_publisher``  duplicate, out-of-order or over-rate poses are at least
+                      :data:`SECOND_PUBLISHER_FRACTION` of the design rate (a second
+                      publisher on the key, or a mocap rate above 1/Ts)
+``gated``             poses were refused ``future``, ``late``, ``jump`` or ``speed``
+``rate_off``          :meth:`MocapInput.rate_hz` is more than ``mocap.rate_tolerance``
+                      off the design's 1/Ts
+``clock_step``        the gate re-anchored to a new sender clock offset (held
+                      :data:`ALARM_HOLD_S`; also a ``mocap_reanchor`` event)
+``reacquired``        the gate re-anchored to a position beyond the jump gate (idem)
+====================  ===========================================================
 
 The wait is one bare future per call. Its timeout is one timer that is re-armed only when it
 fires (at the deadline of the wait then in progress), not a timer created and cancelled per
@@ -41,11 +63,13 @@ import threading
 import time
 from collections import Counter, deque
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import zenoh
 
-from companion.tasks import AsyncResource
+from companion.config import MocapConfig
+from companion.daemon.mocap_gate import GATE_REASONS, MocapGate
+from companion.tasks import AsyncResource, cancel_and_wait
 from companion.wire.pose import (
     POSE_FLAG_VALID,
     POSE_MAGIC,
@@ -56,7 +80,15 @@ from companion.wire.pose import (
     decode_pose,
 )
 
-__all__ = ["MALFORMED_REASONS", "MocapInput", "ReceivedPose"]
+__all__ = [
+    "ALARMS",
+    "ALARM_HOLD_S",
+    "ALARM_REPEAT_S",
+    "MALFORMED_REASONS",
+    "SECOND_PUBLISHER_FRACTION",
+    "MocapInput",
+    "ReceivedPose",
+]
 
 log = logging.getLogger(__name__)
 
@@ -67,9 +99,22 @@ MALFORMED_REASONS = (
     "non_finite",
     "quaternion",
     "not_valid",
-    "backwards",
-    "duplicate",
 )
+
+ALARMS = ("second_publisher", "gated", "rate_off", "clock_step", "reacquired")
+#: Period of the stream monitor, seconds.
+MONITOR_PERIOD_S = 1.0
+#: An active alarm is logged again at most this often, seconds.
+ALARM_REPEAT_S = 10.0
+#: ``clock_step`` and ``reacquired`` stay raised this long after the re-anchor, seconds.
+ALARM_HOLD_S = 10.0
+#: ``second_publisher`` when duplicate, out-of-order or over-rate poses in the last second
+#: reach this fraction of the design rate.
+SECOND_PUBLISHER_FRACTION = 0.1
+
+
+class _Recorder(Protocol):
+    def event(self, t_s: float, kind: str, **fields: Any) -> None: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,18 +143,30 @@ def classify(payload: bytes) -> tuple[Pose | None, str | None]:
 
 
 class MocapInput(AsyncResource):
-    """Async context manager: subscribes to ``key`` on ``session`` for its lifetime."""
+    """Async context manager: subscribes to ``key`` on ``session`` for its lifetime.
 
-    def __init__(self, *, session: zenoh.Session, key: str, max_backlog: int = 8) -> None:
+    ``config``: the ``[mocap]`` settings of the receive gate; ``sample_time_s``: the design's
+    Ts (the gate's and the rate check's 1/Ts); ``recorder``: where alarms are logged."""
+
+    def __init__(
+        self,
+        *,
+        session: zenoh.Session,
+        key: str,
+        max_backlog: int = 8,
+        config: MocapConfig | None = None,
+        sample_time_s: float = 0.01,
+        recorder: _Recorder | None = None,
+    ) -> None:
         if max_backlog < 1:
             raise ValueError("max_backlog must be ≥ 1")
         self._session = session
         self.key = key
+        self._config = config if config is not None else MocapConfig()
+        self._gate = MocapGate(self._config, sample_time_s=sample_time_s)
+        self._recorder = recorder
         self._lock = threading.Lock()
-        self._last_seq: int | None = None
-        self._last_t_us: int | None = None
         self._malformed: Counter[str] = Counter()
-        self._accepted = 0
         self._superseded = 0
         self._latest: ReceivedPose | None = None
         #: Arrival time (monotonic s) of the last good pose on the zenoh thread: known even
@@ -125,15 +182,24 @@ class MocapInput(AsyncResource):
         self._loop: asyncio.AbstractEventLoop | None = None
         self._subscriber: Any = None
         self._closed = False
+        self._monitor: asyncio.Task[None] | None = None
+        #: Active alarms (name → what it saw), refreshed by the monitor.
+        self.alarms: dict[str, str] = {}
+        self._alarm_logged_s: dict[str, float] = {}
+        self._refused_seen = dict.fromkeys(GATE_REASONS, 0)
+        self._reanchor_at_s: dict[str, float] = {}
 
     async def __aenter__(self) -> MocapInput:
         self._loop = asyncio.get_running_loop()
         self._subscriber = self._session.declare_subscriber(self.key, self._on_sample)
+        self._monitor = asyncio.create_task(self._run_monitor(), name="mocap_monitor")
         log.info("mocap input subscribed to %s", self.key)
         return self
 
     async def aclose(self) -> None:
         self._closed = True
+        await cancel_and_wait(self._monitor)
+        self._monitor = None
         if self._timer is not None:
             self._timer.cancel()
             self._timer = None
@@ -149,17 +215,12 @@ class MocapInput(AsyncResource):
         t_rx_s = time.monotonic()
         pose, reason = classify(sample.payload.to_bytes())
         with self._lock:
-            if pose is not None:
-                if pose.seq == self._last_seq or pose.t_us == self._last_t_us:
-                    reason = "duplicate"
-                elif self._last_t_us is not None and pose.t_us < self._last_t_us:
-                    reason = "backwards"
-            if reason is not None:
+            if pose is None:
+                assert reason is not None
                 self._malformed[reason] += 1
                 return
-            assert pose is not None
-            self._last_seq, self._last_t_us = pose.seq, pose.t_us
-            self._accepted += 1
+            if self._gate.check(pose, t_rx_s) is not None:
+                return  # counted by the gate
             self._last_rx_s = t_rx_s
         loop = self._loop
         if loop is not None and not self._closed:
@@ -238,14 +299,112 @@ class MocapInput(AsyncResource):
             return float("inf")
         return (time.monotonic() if now_s is None else now_s) - last
 
+    def rate_hz(self) -> float:
+        """Accepted-pose rate over the last second, Hz (``NaN`` until a second after the
+        first accepted pose): what the control law is stepped at."""
+        with self._lock:
+            return self._gate.rate_hz(time.monotonic())
+
+    @property
+    def design_rate_hz(self) -> float:
+        """The design's 1/Ts, Hz."""
+        return self._gate.design_rate_hz
+
     def stats(self) -> dict[str, Any]:
+        g = self._gate
         with self._lock:
             malformed = {r: self._malformed.get(r, 0) for r in MALFORMED_REASONS}
-            accepted = self._accepted
+            gated = dict(g.refused)
+            accepted, clock_steps, reacquired = g.accepted, g.clock_steps, g.reacquired
+            offset_s = g.offset_s
+            rate_hz = g.rate_hz(time.monotonic())
         return {
             "accepted": accepted,
             "malformed": malformed,
             "malformed_total": sum(malformed.values()),
+            "gated": gated,
+            "gated_total": sum(gated.values()),
             "superseded": self._superseded,
             "max_backlog": self._max_backlog_seen,
+            "rate_hz": None if math.isnan(rate_hz) else round(rate_hz, 3),
+            "design_rate_hz": g.design_rate_hz,
+            "clock_offset_s": None if math.isnan(offset_s) else round(offset_s, 6),
+            "clock_steps": clock_steps,
+            "reacquired": reacquired,
+            "alarms": dict(self.alarms),
         }
+
+    # ------------------------------------------------------------ stream monitor
+    async def _run_monitor(self) -> None:
+        while True:
+            await asyncio.sleep(MONITOR_PERIOD_S)
+            self.check_stream(time.monotonic())
+
+    def check_stream(self, now_s: float) -> dict[str, str]:
+        """One monitor pass at monotonic ``now_s`` (the task runs it every
+        :data:`MONITOR_PERIOD_S`): refresh :attr:`alarms` from the refusals since the last
+        pass, the rate and any re-anchor; log what started, lasts or ended."""
+        g = self._gate
+        with self._lock:
+            refused = dict(g.refused)
+            reanchor = g.take_reanchor()
+            rate_hz = g.rate_hz(now_s)
+        new = {r: refused[r] - self._refused_seen[r] for r in GATE_REASONS}
+        self._refused_seen = refused
+        design_hz = g.design_rate_hz
+        active: dict[str, str] = {}
+        if reanchor is not None:
+            self._reanchor_at_s[reanchor.kind] = now_s
+            log.warning(
+                "mocap %s: re-anchored after %d consistent poses (clock offset moved %+.3f s, "
+                "position %.3f m)",
+                reanchor.kind,
+                reanchor.frames,
+                reanchor.offset_step_s,
+                reanchor.position_step_m,
+            )
+            self._event(
+                now_s,
+                "mocap_reanchor",
+                reason=reanchor.kind,
+                frames=reanchor.frames,
+                offset_step_s=reanchor.offset_step_s,
+                position_step_m=reanchor.position_step_m,
+            )
+        extra = new["duplicate"] + new["backwards"] + new["rate"]
+        if extra >= SECOND_PUBLISHER_FRACTION * design_hz * MONITOR_PERIOD_S:
+            active["second_publisher"] = (
+                f"{new['duplicate']} duplicate, {new['backwards']} out-of-order and "
+                f"{new['rate']} over-rate poses in {MONITOR_PERIOD_S:g} s: a second publisher "
+                f"on {self.key} or a mocap rate above {design_hz:g} Hz"
+            )
+        bad = {r: new[r] for r in ("future", "late", "jump", "speed") if new[r]}
+        if bad:
+            active["gated"] = "refused: " + ", ".join(f"{n} {r}" for r, n in bad.items())
+        tol = self._config.rate_tolerance
+        if not math.isnan(rate_hz) and abs(rate_hz - design_hz) > tol * design_hz:
+            active["rate_off"] = (
+                f"mocap rate {rate_hz:.1f} Hz, {100 * (rate_hz / design_hz - 1):+.1f} % off "
+                f"the design's {design_hz:g} Hz (tolerance {100 * tol:g} %)"
+            )
+        for kind, at_s in self._reanchor_at_s.items():
+            if now_s - at_s < ALARM_HOLD_S:
+                n = g.clock_steps if kind == "clock_step" else g.reacquired
+                active[kind] = f"{n} re-anchor(s) so far, the last {now_s - at_s:.0f} s ago"
+        for name, detail in active.items():
+            last_s = self._alarm_logged_s.get(name)
+            if last_s is None or now_s - last_s >= ALARM_REPEAT_S:
+                state = "on" if name not in self.alarms else "still on"
+                log.warning("mocap alarm %s (%s): %s", name, state, detail)
+                self._event(now_s, "mocap_alarm", alarm=name, state="on", detail=detail)
+                self._alarm_logged_s[name] = now_s
+        for name in self.alarms.keys() - active.keys():
+            log.info("mocap alarm %s cleared", name)
+            self._event(now_s, "mocap_alarm", alarm=name, state="off")
+            self._alarm_logged_s.pop(name, None)
+        self.alarms = active
+        return active
+
+    def _event(self, t_s: float, kind: str, **fields: Any) -> None:
+        if self._recorder is not None:
+            self._recorder.event(t_s, kind, **fields)

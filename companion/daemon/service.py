@@ -151,7 +151,15 @@ class CompanionService(AsyncResource):
             design=design.to_json(),
         )
 
-        mocap = await st.enter_async_context(MocapInput(session=session, key=cfg.mocap_key))
+        mocap = await st.enter_async_context(
+            MocapInput(
+                session=session,
+                key=cfg.mocap_key,
+                config=cfg.mocap,
+                sample_time_s=cfg.control.sample_time_s,
+                recorder=recorder,
+            )
+        )
         watchdog = await st.enter_async_context(Watchdog(notifier=self.notifier))
         hover = HoverDetector(cfg.hover, in_control=lambda: sequencer.controlling)
         offboard = OffboardEntry(
