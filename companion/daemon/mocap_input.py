@@ -146,7 +146,9 @@ class MocapInput(AsyncResource):
     """Async context manager: subscribes to ``key`` on ``session`` for its lifetime.
 
     ``config``: the ``[mocap]`` settings of the receive gate; ``sample_time_s``: the design's
-    Ts (the gate's and the rate check's 1/Ts); ``recorder``: where alarms are logged."""
+    Ts (the gate's and the rate check's 1/Ts); ``recorder``: where alarms are logged;
+    ``monitor_period_s``: how often the monitor task runs :meth:`check_stream` (``None``: no
+    task, the caller runs it)."""
 
     def __init__(
         self,
@@ -157,6 +159,7 @@ class MocapInput(AsyncResource):
         config: MocapConfig | None = None,
         sample_time_s: float = 0.01,
         recorder: _Recorder | None = None,
+        monitor_period_s: float | None = MONITOR_PERIOD_S,
     ) -> None:
         if max_backlog < 1:
             raise ValueError("max_backlog must be ≥ 1")
@@ -183,6 +186,7 @@ class MocapInput(AsyncResource):
         self._subscriber: Any = None
         self._closed = False
         self._monitor: asyncio.Task[None] | None = None
+        self._monitor_period_s = monitor_period_s
         #: Active alarms (name → what it saw), refreshed by the monitor.
         self.alarms: dict[str, str] = {}
         self._alarm_logged_s: dict[str, float] = {}
@@ -192,7 +196,10 @@ class MocapInput(AsyncResource):
     async def __aenter__(self) -> MocapInput:
         self._loop = asyncio.get_running_loop()
         self._subscriber = self._session.declare_subscriber(self.key, self._on_sample)
-        self._monitor = asyncio.create_task(self._run_monitor(), name="mocap_monitor")
+        if self._monitor_period_s is not None:
+            self._monitor = asyncio.create_task(
+                self._run_monitor(self._monitor_period_s), name="mocap_monitor"
+            )
         log.info("mocap input subscribed to %s", self.key)
         return self
 
@@ -335,14 +342,14 @@ class MocapInput(AsyncResource):
         }
 
     # ------------------------------------------------------------ stream monitor
-    async def _run_monitor(self) -> None:
+    async def _run_monitor(self, period_s: float) -> None:
         while True:
-            await asyncio.sleep(MONITOR_PERIOD_S)
+            await asyncio.sleep(period_s)
             self.check_stream(time.monotonic())
 
     def check_stream(self, now_s: float) -> dict[str, str]:
         """One monitor pass at monotonic ``now_s`` (the task runs it every
-        :data:`MONITOR_PERIOD_S`): refresh :attr:`alarms` from the refusals since the last
+        :data:`MONITOR_PERIOD_S`; the counts below are per :data:`MONITOR_PERIOD_S`): refresh :attr:`alarms` from the refusals since the last
         pass, the rate and any re-anchor; log what started, lasts or ended."""
         g = self._gate
         with self._lock:
