@@ -20,6 +20,18 @@ the reply is one JSON object.
 ``malformed_poses``    ``duration_s``, ``rate_hz`` (0, 10000]           garbage records are
                        (default 1000)                                  published on the pose key
                                                                        beside the real poses
+``forged_pose``        ``count`` [1, 1000] (default 1),                the next ``count`` real
+                       ``t_offset_s`` (default 3600), ``dz_m``         poses are each followed
+                       (default 0), ``seq_offset`` (default 10**6)      by a forged copy: sender
+                                                                       time moved by
+                                                                       ``t_offset_s``, z by
+                                                                       ``dz_m``, seq by
+                                                                       ``seq_offset``
+``second_publisher``   ``duration_s``, ``phase_s`` [0, 0.1]            every real pose is also
+                       (default 0.005), ``seq_offset`` (default        published by a second
+                       10**6)                                          publisher: its own
+                                                                       counter, stamped
+                                                                       ``phase_s`` later
 ``clear``              —                                               ends every active fault
 =====================  ==============================================  =======================
 
@@ -46,12 +58,12 @@ import logging
 import random
 import struct
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
-from companion.wire.pose import POSE_MAGIC, POSE_RECORD_SIZE_B
+from companion.wire.pose import POSE_MAGIC, POSE_RECORD_SIZE_B, Pose
 
 __all__ = [
     "FaultInjector",
@@ -106,6 +118,25 @@ class MalformedPoses(_Base):
     rate_hz: float = Field(default=1000.0, gt=0.0, le=10_000.0)
 
 
+class ForgedPose(_Base):
+    """The next ``count`` poses are each followed by a forged copy (an attacker on the key)."""
+
+    fault: Literal["forged_pose"]
+    count: int = Field(default=1, ge=1, le=1000)
+    t_offset_s: float = Field(default=3600.0, ge=-1e7, le=1e7)
+    dz_m: float = Field(default=0.0, ge=-1e7, le=1e7)
+    seq_offset: int = Field(default=1_000_000, ge=0, lt=2**32)
+
+
+class SecondPublisher(_Base):
+    """A second publisher of the same subject for ``duration_s`` (two bridges on one key)."""
+
+    fault: Literal["second_publisher"]
+    duration_s: float = Field(gt=0.0, le=_MAX_DURATION_S)
+    phase_s: float = Field(default=0.005, ge=0.0, le=0.1)
+    seq_offset: int = Field(default=1_000_000, ge=0, lt=2**32)
+
+
 class ClearFaults(_Base):
     """End every active fault."""
 
@@ -113,15 +144,27 @@ class ClearFaults(_Base):
 
 
 FaultRequest = Annotated[
-    MocapDropout | MavlinkLoss | MavlinkLatency | LinkCut | MalformedPoses | ClearFaults,
+    MocapDropout
+    | MavlinkLoss
+    | MavlinkLatency
+    | LinkCut
+    | MalformedPoses
+    | ForgedPose
+    | SecondPublisher
+    | ClearFaults,
     Field(discriminator="fault"),
 ]
 _REQUEST_ADAPTER: TypeAdapter[FaultRequest] = TypeAdapter(FaultRequest)
 
 
+_TimedFault = (
+    MocapDropout | MavlinkLoss | MavlinkLatency | LinkCut | MalformedPoses | SecondPublisher
+)
+
+
 @dataclass(frozen=True, slots=True)
 class _Active:
-    request: MocapDropout | MavlinkLoss | MavlinkLatency | LinkCut | MalformedPoses
+    request: _TimedFault
     until_s: float
 
 
@@ -135,6 +178,8 @@ class FaultInjector:
         self._lock = threading.Lock()
         self._active: dict[str, _Active] = {}
         self._rng = random.Random(seed)
+        self._forged: ForgedPose | None = None
+        self._forged_left = 0
         self.history: list[dict[str, Any]] = []
 
     # -- requests -------------------------------------------------------------------------
@@ -158,6 +203,10 @@ class FaultInjector:
         with self._lock:
             if isinstance(request, ClearFaults):
                 self._active.clear()
+                self._forged, self._forged_left = None, 0
+                until_s = now_s
+            elif isinstance(request, ForgedPose):
+                self._forged, self._forged_left = request, request.count
                 until_s = now_s
             else:
                 until_s = now_s + request.duration_s
@@ -227,6 +276,36 @@ class FaultInjector:
             return 0.0
         assert isinstance(item.request, MalformedPoses)
         return item.request.rate_hz
+
+    def extra_poses(self, pose: Pose, *, now_s: float) -> list[Pose]:
+        """The poses published after the real ``pose``: a second publisher's copy and a
+        forged one, while those faults are active."""
+        out: list[Pose] = []
+        item = self._get("second_publisher", now_s)
+        if item is not None:
+            assert isinstance(item.request, SecondPublisher)
+            r = item.request
+            out.append(
+                replace(
+                    pose,
+                    seq=(pose.seq + r.seq_offset) & 0xFFFFFFFF,
+                    t_us=pose.t_us + round(r.phase_s * 1e6),
+                )
+            )
+        with self._lock:
+            forged = self._forged if self._forged_left > 0 else None
+            if forged is not None:
+                self._forged_left -= 1
+        if forged is not None:
+            out.append(
+                replace(
+                    pose,
+                    seq=(pose.seq + forged.seq_offset) & 0xFFFFFFFF,
+                    t_us=pose.t_us + round(forged.t_offset_s * 1e6),
+                    z_m=pose.z_m + forged.dz_m,
+                )
+            )
+        return out
 
     def garbage_record(self) -> bytes:
         """One malformed pose payload: wrong size, bad magic, NaN or denormalised quaternion."""

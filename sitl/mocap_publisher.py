@@ -6,7 +6,9 @@ subject ``drone1``) as ``SimVehicle.mocap_poses()`` releases them, i.e. at the p
 ``mocap_dropout`` fault nothing is published (the vehicle's poses are drawn and discarded, so
 sequence numbers jump across the gap, as a real VICON's frame counter would). During a
 ``malformed_poses`` fault garbage records (wrong length, bad magic, NaN, non-unit quaternion)
-are published on the same key at the requested rate, beside the real poses.
+are published on the same key at the requested rate, beside the real poses. During a
+``second_publisher`` fault each pose is followed by a second publisher's copy, and after a
+``forged_pose`` request the next poses by forged copies (see :mod:`sitl.faults`).
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ class MocapPublisher:
         self.published = 0
         self.withheld = 0
         self.garbage = 0
+        self.injected = 0
 
     def publish(self, poses: Iterable[Pose], *, now_s: float) -> None:
         """Publish ``poses`` (unless in a dropout) and any garbage due by ``now_s``."""
@@ -56,6 +59,9 @@ class MocapPublisher:
                 continue
             self._publisher.put(encode_pose(pose))
             self.published += 1
+            for extra in self._faults.extra_poses(pose, now_s=now_s):
+                self._publisher.put(encode_pose(extra))
+                self.injected += 1
         self._publish_garbage(now_s)
 
     def _publish_garbage(self, now_s: float) -> None:

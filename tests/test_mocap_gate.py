@@ -109,7 +109,9 @@ def test_gate_sender_clock_step_is_reanchored(step_s: float) -> None:
     assert s.feed(gate, 200) == [None] * 200
     assert gate.clock_steps == 1
     r = gate.take_reanchor()
-    assert r is not None and r.kind == "clock_step" and r.frames == 10
+    assert r is not None
+    assert r.kind == "clock_step"
+    assert r.frames == 10
     assert r.offset_step_s == pytest.approx(step_s, abs=0.01)
     assert gate.take_reanchor() is None
 
@@ -150,10 +152,13 @@ def test_gate_reacquires_after_long_dropout() -> None:
     s.k += 200
     s.z_m = 62.5
     results = s.feed(gate, 30)
-    assert set(results[:9]) == {"jump"} and results[9:] == [None] * 21, results
-    assert gate.reacquired == 1 and gate.clock_steps == 0
+    assert set(results[:9]) == {"jump"}, results
+    assert results[9:] == [None] * 21, results
+    assert gate.reacquired == 1
+    assert gate.clock_steps == 0
     r = gate.take_reanchor()
-    assert r is not None and r.kind == "reacquired"
+    assert r is not None
+    assert r.kind == "reacquired"
     assert r.position_step_m == pytest.approx(60.0)
 
 
@@ -196,7 +201,8 @@ def test_gate_two_publishers_do_not_raise_the_control_rate(phase_s: float) -> No
         pose, t_rx = s.next()
         dup.check(pose, t_rx)
         dup.check(pose, t_rx + 0.0005)
-    assert dup.accepted == 98 and dup.refused["duplicate"] == 100
+    assert dup.accepted == 98
+    assert dup.refused["duplicate"] == 100
 
 
 def test_gate_flood_is_held_to_the_design_rate() -> None:

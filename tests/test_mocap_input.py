@@ -90,7 +90,8 @@ async def test_mocap_input_malformed_counted_and_ignored(
         m, g = stats["malformed"], stats["gated"]
         assert (m["size"], m["magic"], m["non_finite"]) == (1, 1, 1)
         assert (g["backwards"], g["duplicate"], g["future"]) == (1, 1, 1)
-        assert stats["malformed_total"] == 3 and stats["gated_total"] == 3
+        assert stats["malformed_total"] == 3
+        assert stats["gated_total"] == 3
         assert mocap.age_s() < 1.0
         assert await mocap.wait_poses(timeout_s=0.05) == []
         pub.undeclare()

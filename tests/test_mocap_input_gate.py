@@ -141,9 +141,10 @@ async def test_mocap_input_two_publishers_keep_the_control_rate() -> None:
         run = await _run(mocap, session, schedule, probe_at_s=(1.0, 1.5, 2.0))
         stats = mocap.stats()
     assert 240 <= len(run.poses) <= 253, len(run.poses)
-    (_, first), (rate_hz, second), (_, third) = run.probes
+    (_, first), (rate_hz, _second), (_, third) = run.probes
     assert 95.0 <= rate_hz <= 105.0, rate_hz
-    assert "second_publisher" in first and "second_publisher" in third, run.probes
+    assert "second_publisher" in first, run.probes
+    assert "second_publisher" in third, run.probes
     assert rec.alarms("second_publisher") == 1, rec.events
     g = stats["gated"]
     assert g["rate"] + g["backwards"] + g["duplicate"] >= 240, g
@@ -165,10 +166,13 @@ async def test_mocap_input_forged_future_pose_then_genuine_all_delivered() -> No
     genuine = [s for _, s, o, _ in schedule if o == 0.0]
     assert [p.seq for p in run.poses] == genuine[2:]  # the first two acquire the track
     assert all(p.z_m == 1.0 for p in run.poses)
-    assert stats["gated"]["future"] == 1 and stats["accepted"] == len(genuine) - 2
+    assert stats["gated"]["future"] == 1
+    assert stats["accepted"] == len(genuine) - 2
     (_, first), (_, second) = run.probes
-    assert "gated" in first and "gated" not in second, run.probes
-    assert rec.alarms("gated") == 1 and rec.alarms("gated", "off") == 1
+    assert "gated" in first, run.probes
+    assert "gated" not in second, run.probes
+    assert rec.alarms("gated") == 1
+    assert rec.alarms("gated", "off") == 1
 
 
 @pytest.mark.parametrize(("rate_hz", "off"), [(85.0, True), (100.0, False)])

@@ -349,7 +349,7 @@ class MocapInput(AsyncResource):
 
     def check_stream(self, now_s: float) -> dict[str, str]:
         """One monitor pass at monotonic ``now_s`` (the task runs it every
-        :data:`MONITOR_PERIOD_S`; the counts below are per :data:`MONITOR_PERIOD_S`): refresh :attr:`alarms` from the refusals since the last
+        :data:`MONITOR_PERIOD_S`): refresh :attr:`alarms` from the refusals since the last
         pass, the rate and any re-anchor; log what started, lasts or ended."""
         g = self._gate
         with self._lock:
