@@ -194,3 +194,25 @@ async def test_mocap_input_rate_measured_and_warned(rate_hz: float, off: bool) -
     assert "rate_off" not in after
     assert rec.alarms("rate_off") == int(off)
     assert rec.alarms("rate_off", "off") == int(off)
+
+
+async def test_mocap_input_ntp_step_back_reanchored_and_alarmed() -> None:
+    """The mocap host's clock steps back 2 s mid-stream: the first reanchor_frames − 1 poses
+    after the step are refused ``late``, every later one is handed over; the monitor raises
+    ``clock_step`` and logs a ``mocap_reanchor`` event with the step."""
+    session, rec = _FakeSession(), _Events()
+    schedule = [(t, s, 0.0 if t < 0.5 else -2.0, z) for t, s, _, z in _stream(1.2)]
+    async with _input(session, rec) as mocap:
+        run = await _run(mocap, session, schedule, probe_at_s=(0.9,))
+        stats = mocap.stats()
+    after = [s for t, s, _, _ in schedule if t >= 0.5]
+    delivered = [p.seq for p in run.poses]
+    assert delivered[-len(after) + 9 :] == after[9:]
+    assert not set(after[:9]) & set(delivered)
+    assert stats["gated"]["late"] == 9
+    assert stats["clock_steps"] == 1
+    ((_, alarms),) = run.probes
+    assert "clock_step" in alarms, alarms
+    (reanchor,) = [f for kind, f in rec.events if kind == "mocap_reanchor"]
+    assert reanchor["reason"] == "clock_step"
+    assert reanchor["offset_step_s"] == pytest.approx(-2.0, abs=0.02)
