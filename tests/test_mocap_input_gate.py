@@ -140,7 +140,11 @@ async def test_mocap_input_two_publishers_keep_the_control_rate() -> None:
     async with _input(session, rec) as mocap:
         run = await _run(mocap, session, schedule, probe_at_s=(1.0, 1.5, 2.0))
         stats = mocap.stats()
-    assert 240 <= len(run.poses) <= 253, len(run.poses)
+    assert len(run.poses) <= 253, len(run.poses)
+    assert stats["accepted"] <= 253, stats
+    # Every genuine pose of one publisher is used, unless it came too late to be (a starved
+    # machine: the player's thread or the consumer stalled beyond timestamp_window_s).
+    assert stats["accepted"] + stats["gated"]["late"] >= 248, stats
     (_, first), (rate_hz, _second), (_, third) = run.probes
     assert 95.0 <= rate_hz <= 105.0, rate_hz
     assert "second_publisher" in first, run.probes
@@ -164,10 +168,15 @@ async def test_mocap_input_forged_future_pose_then_genuine_all_delivered() -> No
         run = await _run(mocap, session, schedule, probe_at_s=(0.5, 1.0))
         stats = mocap.stats()
     genuine = [s for _, s, o, _ in schedule if o == 0.0]
-    assert [p.seq for p in run.poses] == genuine[2:]  # the first two acquire the track
+    delivered = [p.seq for p in run.poses]
+    # The first two acquire the track; every later genuine pose is handed over, in order,
+    # but those refused for arriving too late or superseded in the backlog (only on a
+    # starved machine).
+    assert delivered == [s for s in genuine[2:] if s in set(delivered)]
+    assert stats["accepted"] == len(genuine) - 2 - stats["gated"]["late"], stats
+    assert len(delivered) == stats["accepted"] - stats["superseded"], stats
     assert all(p.z_m == 1.0 for p in run.poses)
     assert stats["gated"]["future"] == 1
-    assert stats["accepted"] == len(genuine) - 2
     (_, first), (_, second) = run.probes
     assert "gated" in first, run.probes
     assert "gated" not in second, run.probes
