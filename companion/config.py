@@ -41,6 +41,7 @@ __all__ = [
     "MocapConfig",
     "PayloadConfig",
     "PredictorConfig",
+    "ReleaseCheckConfig",
     "ReleaseConfig",
     "StateConfig",
     "VehicleConfig",
@@ -49,7 +50,6 @@ __all__ = [
     "default_state_directory",
     "load_config",
 ]
-
 
 
 class _Model(BaseModel):
@@ -118,7 +118,8 @@ class ControlConfig(_Model):
     #: Q-filter cut-off for a position-mode P̂ identified by ``companion experiment``, hertz
     #: (the built-in position design keeps the paper's eq. (34) Q).
     position_q_cutoff_hz: float = Field(2.0, gt=0.0, le=20.0)
-    #: Vehicle mass with payload used by the built-in thrust-mode model, kg.
+    #: Mass of the vehicle without its payload, kg (the built-in SITL's ``drone_mass_kg``).
+    #: The release check (``payload.release_check``) adds the requested payload to it.
     vehicle_mass_kg: float = Field(1.35, gt=0.0)
     #: xy position hold of the thrust mode (PX4 MPC_XY_* defaults).
     xy_p: float = Field(0.95, ge=0.0)
@@ -177,9 +178,48 @@ class ReleaseConfig(_Model):
     ack_timeout_s: float = Field(3.0, gt=0.0)
 
 
+class ReleaseCheckConfig(_Model):
+    """The physics check after a release (:mod:`companion.flight.release_check`): the DOB's
+    disturbance estimate d̂_o must step by the payload's weight, in the DOB's units.
+
+    ``delay_s`` after the release command the estimate is judged on its mean over the last
+    ``average_s``; ``ratio`` = that mean over the expected one for the requested mass.
+    ``ratio < min_ratio`` → ``release_unconfirmed`` (nothing fell); ``|ratio − 1| >
+    mass_tolerance`` → ``mass_mismatch``; else ``release_confirmed``. Measured on the
+    in-process built-in SITL (``fly_drop``, thrust mode, 0.095 kg requested): ratio 0.84–1.00
+    over seeds 0, 3, 7 with the standard DOB, 1.03 with the DOB off; 0.145 kg on the plant:
+    1.35 and 1.50; nothing on the plant: −0.04. Position mode, standard DOB: 0.98 (0.145 kg:
+    1.48); with the DOB off 0.45, because the built-in position P̂ (the paper's eq. 34) is
+    not the SITL's loop — a position-mode check needs the vehicle's identified P̂.
+    """
+
+    delay_s: float = Field(1.0, gt=0.0, le=5.0)
+    average_s: float = Field(0.4, gt=0.0, le=5.0)
+    min_ratio: float = Field(0.4, gt=0.0, lt=1.0)
+    mass_tolerance: float = Field(0.25, gt=0.0, le=1.0)
+    #: Thrust mode: the thrust curve the daemon's command sees, ``f(u) = (1 − k)·u + k·u²``
+    #: (PX4's THR_MDL_FAC form). 0.3: the built-in SITL's plant (its PX4 keeps THR_MDL_FAC
+    #: = 0, as PX4's default does, so the motors' curve reaches the command); set 0 when
+    #: THR_MDL_FAC linearises the motors.
+    thrust_curve_k: float = Field(0.3, ge=0.0, le=1.0)
+    #: Position mode: the autopilot's altitude loop (PX4 MPC_Z_P 1/s, MPC_Z_VEL_P_ACC 1/s,
+    #: MPC_Z_VEL_I_ACC 1/s²; PX4 defaults), through which the weight step ``Δa`` shows in
+    #: the estimate as ``Δa/(z_p·z_vel_p)·exp(−t·z_vel_i/z_vel_p)`` metres.
+    z_p: float = Field(1.0, gt=0.0)
+    z_vel_p: float = Field(4.0, gt=0.0)
+    z_vel_i: float = Field(2.0, ge=0.0)
+
+    @model_validator(mode="after")
+    def _window(self) -> ReleaseCheckConfig:
+        if self.average_s > self.delay_s:
+            raise ValueError("release_check.average_s must not exceed delay_s")
+        return self
+
+
 class PayloadConfig(_Model):
     capacity_kg: float = Field(0.19, gt=0.0)
     release: ReleaseConfig = ReleaseConfig()
+    release_check: ReleaseCheckConfig = ReleaseCheckConfig()
     #: Drop window recorded from the release command (paper: 7.7 s).
     window_s: float = Field(7.7, gt=1.0)
     #: On start with no usable persisted payload state (fresh state directory, corrupt file),

@@ -247,6 +247,14 @@ class StandardDOB:
         self.q.update(u_a2)
         return DobSample(u_a1, u_a2, d_o, d_l, d, limited)
 
+    def observe(self, z_m: float, u_applied: float) -> float:
+        """Estimate without acting: ``d̂_o = M{z} − Q{u}`` with ``u`` the command actually
+        applied (Q advanced with it); no limiter, no learning signal. For a DOB that is off
+        but whose estimate is wanted (the release check)."""
+        d_o = self.m.step(z_m) - self.q.output()
+        self.q.update(u_applied)
+        return d_o
+
     def reset(self) -> None:
         """Zero all filter states and the rate limiter."""
         self.m.reset()

@@ -49,6 +49,7 @@ __all__ = [
     "XyHoldGains",
 ]
 
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class XyHoldGains:
     """The thrust mode's xy position hold: P on position (1/s), PID on velocity (1/s², 1/s³ and
@@ -151,11 +152,15 @@ class ControlOutput:
 
 @dataclass(frozen=True)
 class DropWindow:
-    """Samples of the drop window: time (s, from the release command), z and z_ref (m)."""
+    """Samples of the drop window: time (s, from the release command), z and z_ref (m) and
+    the observer's disturbance estimate d̂_o (DOB-channel units; with the DOB off, the
+    estimate of the observer run from the release without acting, see
+    :meth:`ControlLaw.begin_drop`)."""
 
     t_s: NDArray[np.float64]
     z_m: NDArray[np.float64]
     z_ref_m: NDArray[np.float64]
+    d_hat_o: NDArray[np.float64]
 
 
 class _XyHold:
@@ -215,9 +220,7 @@ class ControlLaw:
     thrust mode only).
     """
 
-    def __init__(
-        self, config: LawConfig, design: DobDesign, *, hover_thrust: float = 0.5
-    ) -> None:
+    def __init__(self, config: LawConfig, design: DobDesign, *, hover_thrust: float = 0.5) -> None:
         if design.mode != config.mode:
             raise ValueError(f"design is for {design.mode!r}, config mode is {config.mode!r}")
         self.config = config
@@ -247,8 +250,14 @@ class ControlLaw:
         self._target_ned = (0.0, 0.0)
         self.yaw_deg = 0.0
         self._drop_t0: float | None = None
-        self._window: list[tuple[float, float, float]] = []
-        self._last_sample: tuple[float, float, float] | None = None
+        self._window: list[tuple[float, float, float, float]] = []
+        self._last_sample: tuple[float, float, float, float] | None = None
+        #: The DOB is off but the observer runs from the release, estimating without acting.
+        self._observing = False  # (also cleared by engage and set_dob)
+        self._last_u_a2 = 0.0
+        #: The command on the DOB channel at the last release (thrust mode: the normalised
+        #: collective thrust, hover + u_a2; position mode: the altitude setpoint, m).
+        self.drop_command_u = math.nan
         self._window_n = round(config.window_s / self.dt_s)
         self._last_seq: int | None = None
         self._max_gap_samples = max(2, round(1.0 / self.dt_s))
@@ -277,6 +286,7 @@ class ControlLaw:
         self._xy.reset((xy_m[0], -xy_m[1]))
         self._last_z, self._last_t = z_m, None
         self._last_u_a1 = self.z_ref_m if self.mode == "position" else thrust - self.hover_thrust
+        self._observing = False
         if self.dob_mode != "none":
             self._enable_dob(z_m)
 
@@ -296,7 +306,10 @@ class ControlLaw:
         if dob != "hybrid":
             self._dob.stop_learning_signal()
         if was == "none" and dob != "none":
+            self._observing = False
             self._enable_dob(self._last_z if self._last_z is not None else self.z_ref_m)
+        elif dob == "none":
+            self._observing = False
 
     def _enable_dob(self, z_m: float) -> None:
         """Start the observer in deviation variables about an operating point. Thrust mode:
@@ -316,20 +329,51 @@ class ControlLaw:
         """Call at the instant the release command is sent: switches the DOB setting (see
         :meth:`set_dob`: from the standard DOB running in the hover the observer state is
         kept), loads and starts the hybrid learning signal ``d_l`` (DOB-channel units, one
-        per sample, from the next sample on) and opens the drop window."""
+        per sample, from the next sample on) and opens the drop window. With the DOB off
+        (``none``) the observer starts here from a zero state and only estimates (its Q sees
+        the command actually sent, nothing is compensated), so the window's d̂_o shows the
+        payload's weight leaving in every setting (the release check,
+        :mod:`companion.flight.release_check`)."""
         if dob == "hybrid" and d_l is None:
             raise ValueError("the hybrid DOB needs a learning signal")
         self.set_dob(dob)
         if dob == "hybrid" and d_l is not None:
             self._dob.load_learning_signal(np.asarray(d_l, dtype=float))
             self._dob.start_learning_signal()
+        if dob == "none":
+            self._enable_dob(self._last_z if self._last_z is not None else self.z_ref_m)
+            self._observing = True
+        self.drop_command_u = self._last_u_a2 + (
+            self.hover_thrust if self.mode == "thrust" else 0.0
+        )
         self._drop_t0 = float(t_s)
         self._window = [self._last_sample] if self._last_sample is not None else []
+
+    def stop_learning_signal(self) -> bool:
+        """Stop d̂_l now (a refused or unconfirmed release): from the next sample the hybrid
+        DOB runs as the standard one, the observer state kept. ``True`` if a signal was
+        still playing."""
+        playing = self._dob.learning_active
+        self._dob.stop_learning_signal()
+        return playing
+
+    @property
+    def learning_signal_active(self) -> bool:
+        """d̂_l is playing (samples remain)."""
+        return self._dob.learning_active
 
     @property
     def drop_t0_s(self) -> float | None:
         """Time (s) of the release command of the current/last drop."""
         return self._drop_t0
+
+    @property
+    def drop_elapsed_s(self) -> float:
+        """Time (s) from the release command to the newest sample of the drop window (−inf
+        before a release)."""
+        if self._drop_t0 is None or not self._window:
+            return -math.inf
+        return self._window[-1][0] - self._drop_t0
 
     @property
     def drop_active(self) -> bool:
@@ -345,8 +389,8 @@ class ControlLaw:
     def drop_window(self) -> DropWindow:
         """Samples from the last one before the release to the end of the window (absolute
         times, s; ``compute_drop_metrics`` takes them with ``t_release_s = drop_t0_s``)."""
-        w = np.asarray(self._window, dtype=float).reshape(-1, 3)
-        return DropWindow(t_s=w[:, 0], z_m=w[:, 1], z_ref_m=w[:, 2])
+        w = np.asarray(self._window, dtype=float).reshape(-1, 4)
+        return DropWindow(t_s=w[:, 0], z_m=w[:, 1], z_ref_m=w[:, 2], d_hat_o=w[:, 3])
 
     # ---------------------------------------------------------------- the per-sample step
     def step(
@@ -384,10 +428,13 @@ class ControlLaw:
             d_o = d_l = d_a = 0.0
             u_a2 = u_a1
             dob_limited = False
+            if self._observing:
+                d_o = self._dob.observe(z_m - self._z_op, u_a1 - self._u_op)
         else:
             s: DobSample = self._dob.step(z_m - self._z_op, u_a1 - self._u_op)
             d_o, d_l, d_a, dob_limited = s.d_hat_o, s.d_hat_l, s.d_hat_a, bool(s.limited)
             u_a2 = u_a1 - d_a
+        self._last_u_a2 = u_a2
         if dob_limited:
             limits.append("dob")
         yaw_rad = math.radians(self.yaw_deg)
@@ -430,13 +477,13 @@ class ControlLaw:
             z_m=z_m,
             z_ref_m=self.z_ref_m,
             u_a1=u_a1,
-            d_hat_o=d_o,
+            d_hat_o=d_o if self.dob_mode != "none" else 0.0,
             d_hat_l=d_l,
             d_hat_a=d_a,
             u_a2=u_a2,
             limited=dob_limited,
         )
-        self._last_sample = (t_s, z_m, self.z_ref_m)
+        self._last_sample = (t_s, z_m, self.z_ref_m, d_o)
         if self._drop_t0 is not None and not self.drop_window_done:
             self._window.append(self._last_sample)
         return ControlOutput(setpoint=sp, dob=rec, limits=tuple(limits))

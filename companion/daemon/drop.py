@@ -24,16 +24,38 @@ calls :meth:`ControlLaw.begin_drop`, so d̂_l plays from that very sample and th
 or after it: deterministic, as in the in-process flights; a pose received just before the
 command but processed after it can no longer shift d̂_l by a sample). If no sample comes within
 the stale-mocap timeout (+0.5 s) nothing is sent,
-the payload state is restored and the drop ends ``aborted``. The ack is
-awaited while the control loop keeps running (``released`` is persisted on an accepted ack; on
-any other outcome the state stays ``release_pending``, never re-sent); the report is computed
-with :func:`companion.metrics.compute_drop_metrics` when the window is complete.
+the payload state is restored and the drop ends ``aborted``.
+
+After the send, the release is supervised
+(:class:`~companion.flight.release_check.ReleaseSupervisor`) while the control loop keeps
+flying: its ack, and the physics — the DOB's estimate must step by the payload's weight within
+``payload.release_check.delay_s`` (1 s). The reply and the ``release_check`` event say
+``release_confirmed``, ``release_unconfirmed`` or ``mass_mismatch``; the code is ``ok``,
+``release_refused`` (NACK, or no ack within ``payload.release.ack_timeout_s``),
+``release_unconfirmed`` or ``mass_mismatch``. The payload state follows the supervisor's table
+(refused and nothing fell → ``attached`` again; accepted and the weight left → ``released``;
+anything doubtful stays ``release_pending``, never re-sent). The report's metrics come from
+:func:`companion.metrics.compute_drop_metrics` when the window is complete; a refused or
+unconfirmed release replies as soon as its verdict is in.
+
+When d̂_l starts. It starts with the command, at the sample the release is sent, and is cut
+the moment the release turns out refused, unanswered or unconfirmed. Starting it on the ack
+instead would be too late to be of use: PX4's payload deliverer answers DO_GRIPPER with
+IN_PROGRESS and only acks ACCEPTED after PD_GRIPPER_TO (1 s by default) plus the link's
+latency, while the payload leaves within ~50 ms of the command — the
+learning signal is designed for exactly those first seconds (the labels' k = 0 is the command's
+sample). And an accepted ack proves nothing (PX4 acks DO_GRIPPER after PD_GRIPPER_TO even with
+no gripper mapped), so the ack cannot be the start condition anyway; what it can do is refuse,
+and a refusal (immediate, as PX4 answers UNSUPPORTED/DENIED at once) stops d̂_l before the next
+control sample. The price: a release that is accepted but never happens plays d̂_l until the
+physics check at 1 s finds nothing fell.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import math
 import time
@@ -53,8 +75,10 @@ from companion.daemon.flight_vehicle import MavsdkFlightVehicle
 from companion.daemon.hover import HoverDetector
 from companion.daemon.payload import PayloadTracker
 from companion.daemon.state_store import PayloadState, StateStoreError
+from companion.daemon.state_store import VehicleState as PayloadRecord
 from companion.daemon.vehicle_link import VehicleLink
 from companion.errors import OutOfRangeError
+from companion.flight.release_check import PayloadAfter, ReleaseOutcome, ReleaseSupervisor
 from companion.flight.sequencer import FlightSequencer
 from companion.flightlog.recorder import FlightRecorder
 from companion.metrics import compute_drop_metrics
@@ -66,6 +90,9 @@ log = logging.getLogger(__name__)
 
 METHODS = ("paper", "weighted", "lifted")
 _DOB_SETTINGS = frozenset(d.value for d in DobSetting)
+#: How often the drop sequence looks at the ack and the physics check, s (the ack itself is
+#: acted on at once, by a callback).
+_SUPERVISE_PERIOD_S = 0.02
 
 
 class LearningSignalSource(Protocol):
@@ -194,6 +221,66 @@ class DropSequence:
             return None, refuse(ReplyCode.UNSUPPORTED, "learning signal is empty or not finite")
         return arr, None
 
+    async def _supervise(
+        self, sup: ReleaseSupervisor, ack_task: asyncio.Task[dict[str, Any]]
+    ) -> dict[str, Any]:
+        """Wait for the release's ack and its physics check while the control loop flies;
+        d̂_l is stopped the moment the ack is a refusal, the ack deadline
+        (``payload.release.ack_timeout_s``) passes, or the check finds nothing fell.
+        Returns the ack's fields (``{"error": ...}`` without one)."""
+        cfg = self.config
+        loop = asyncio.get_running_loop()
+        ack_deadline = loop.time() + cfg.payload.release.ack_timeout_s
+        ack: dict[str, Any] = {}
+
+        def on_ack(task: asyncio.Task[dict[str, Any]]) -> None:
+            # Runs in the event loop as soon as MAVSDK hands over the ack: a refusal stops
+            # d̂_l before the next control sample.
+            nonlocal ack
+            if task.cancelled():
+                ack = {"error": "cancelled"}
+            elif task.exception() is not None:
+                ack = {"error": str(task.exception())}
+            else:
+                ack = task.result()
+            if sup.ack_result is None:
+                result = ack.get("result")
+                sup.on_ack(result if isinstance(result, int) else None)
+
+        ack_task.add_done_callback(on_ack)
+        give_up = ack_deadline + cfg.payload.release_check.delay_s + 2.0
+        while loop.time() < give_up:
+            if sup.ack_result is None and loop.time() >= ack_deadline:
+                sup.on_ack(None)  # no ack in time: as refused (MAVSDK may still be waiting)
+                ack = {"error": f"no ack within {cfg.payload.release.ack_timeout_s:g} s"}
+            sup.poll()
+            lost = self.failsafe.reason is not None or not self.sequencer.controlling
+            if sup.ack_result is not None and (sup.check is not None or lost):
+                break
+            await asyncio.sleep(_SUPERVISE_PERIOD_S)
+        if sup.ack_result is None:
+            sup.on_ack(None)
+        self.recorder.event(time.monotonic(), "release_ack", result=ack.get("result"), ack=ack)
+        return ack
+
+    async def _persist_verdict(
+        self, sup: ReleaseSupervisor, previous: PayloadRecord, mass_kg: float
+    ) -> None:
+        """Record the payload state the verdict implies (``release_pending`` is already on
+        disk): ``released``, or the ``attached`` record from before the drop."""
+        payload = self.payload
+        after = sup.payload_after
+        try:
+            if after is PayloadAfter.RELEASED:
+                payload.record = await asyncio.to_thread(
+                    payload.store.record_released, mass_kg=mass_kg, source="vehicle"
+                )
+            elif after is PayloadAfter.ATTACHED:
+                payload.record = await asyncio.to_thread(payload.store.save, previous)
+                payload.released = False
+        except (StateStoreError, ValueError) as exc:  # pending is on disk: still no re-send
+            log.error("cannot persist %s (%s); the state file says release_pending", after, exc)
+
     async def run(
         self, mass_kg: Any, dob: DobSetting | None, method: str | None
     ) -> dict[str, Any]:
@@ -274,22 +361,41 @@ class DropSequence:
         ack_task, t_release_s = fired.result()
         missed_at_release = law.missed_samples
         log.info("release sent: %g kg, dob=%s, method=%s", mass_kg, dob, method)
-        try:
-            ack = await ack_task
-        except Exception as exc:
-            ack = {"error": str(exc)}
+        sup = ReleaseSupervisor(law=law, config=cfg, mass_kg=mass_kg, t0_s=t_release_s)
+        ack = await self._supervise(sup, ack_task)
         result = ack.get("result")
-        self.recorder.event(time.monotonic(), "release_ack", result=result, ack=ack)
-        if result != 0:
-            # Stays release_pending: the payload may or may not have gone; never re-sent.
-            log.error("release not acknowledged as accepted: %s", ack)
-        else:
-            try:
-                payload.record = await asyncio.to_thread(
-                    payload.store.record_released, mass_kg=mass_kg, source="vehicle"
+        verdict = sup.to_json()
+        self.recorder.event(time.monotonic(), "release_check", **verdict)
+        await self._persist_verdict(sup, previous, mass_kg)
+        check = sup.check
+        report: dict[str, Any] = {
+            "accepted": True,
+            "mass_kg": mass_kg,
+            "dob": dob,
+            "method": method,
+            "log": str(self.log_path) if self.log_path else None,
+            "release_result": result,
+            "release_check": None if check is None else check.outcome.value,
+            "release": verdict,
+        }
+        if sup.refused or (check is not None and check.outcome is ReleaseOutcome.UNCONFIRMED):
+            # Nothing (known to have) fallen: no drop window to report; d̂_l was stopped.
+            refused = sup.refused
+            log.error(
+                "release %s: %s", "refused" if refused else "unconfirmed", json.dumps(verdict)
+            )
+            report.update(
+                completed=False,
+                code=ReplyCode.RELEASE_REFUSED if refused else ReplyCode.RELEASE_UNCONFIRMED,
+                error=(
+                    f"the autopilot refused the release (ack {sup.ack_result})"
+                    if refused
+                    else "acknowledged, but the vehicle did not get lighter"
                 )
-            except (StateStoreError, ValueError) as exc:  # pending is on disk: still no re-send
-                log.error("cannot persist released (%s); the state file says release_pending", exc)
+                + f"; payload state {sup.payload_after.value}",
+            )
+            self.recorder.report(report)
+            return report
         try:
             async with asyncio.timeout(cfg.payload.window_s + 3.0):
                 while not law.drop_window_done:
@@ -299,15 +405,7 @@ class DropSequence:
                     await self.control.window_done.wait()
         except TimeoutError:
             pass
-        report: dict[str, Any] = {
-            "accepted": True,
-            "mass_kg": mass_kg,
-            "dob": dob,
-            "method": method,
-            "log": str(self.log_path) if self.log_path else None,
-            "release_result": result,
-        }
-        if not law.drop_window_done:
+        if not law.drop_window_done or check is None:
             report.update(
                 completed=False,
                 code=ReplyCode.ABORTED,
@@ -315,14 +413,18 @@ class DropSequence:
             )
         else:
             w = law.drop_window()
+            ok = check.outcome is ReleaseOutcome.CONFIRMED
             try:
                 met = compute_drop_metrics(
                     w.t_s, w.z_m, w.z_ref_m, t_release_s, cfg.payload.window_s, 1.0 / law.dt_s
                 )
                 report.update(
-                    completed=result == 0,
-                    code=ReplyCode.OK if result == 0 else ReplyCode.ABORTED,
-                    error=None if result == 0 else f"release ack result {result}",
+                    completed=True,
+                    code=ReplyCode.OK if ok else ReplyCode.MASS_MISMATCH,
+                    error=None
+                    if ok
+                    else f"the vehicle lost about {check.estimated_mass_kg:.3f} kg, "
+                    f"not {mass_kg:g} kg",
                     l2_m=met.l2_m,
                     max_dev_m=met.max_dev_m,
                     ss_err_m=met.ss_err_m,

@@ -154,8 +154,12 @@ class SimFlight:
         law: ControlLaw,
         recorder: SimRecorder | None = None,
         on_phase: Callable[[Phase, float], None] | None = None,
+        on_release_ack: Callable[[int], None] | None = None,
     ) -> None:
         self.sim = vehicle
+        #: Called with the final MAV_RESULT of a deferred release ack, before the step's
+        #: control (as the daemon learns it between two samples).
+        self.on_release_ack = on_release_ack
         self.vehicle = SimFlightVehicle(vehicle)
         self.law = law
         self.recorder = recorder
@@ -194,6 +198,8 @@ class SimFlight:
             for cmd, result in v.pop_command_acks():
                 if cmd == mav.MAV_CMD_DO_GRIPPER:
                     self.release_ack = result
+                    if self.on_release_ack is not None:
+                        self.on_release_ack(result)
                     if rec is not None:
                         rec.write(
                             "/event",

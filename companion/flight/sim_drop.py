@@ -14,7 +14,10 @@ One call to :func:`fly_drop` does what the daemon does on a real drone, with the
    the daemon's default ``gripper`` method) and call :meth:`ControlLaw.begin_drop`, which keeps
    the observer state and loads d̂_l; d̂_l plays from that very sample, the labels' k = 0
    (Algorithm 1);
-4. record ``record_s`` after the drop command.
+4. record ``record_s`` after the drop command; the release is supervised as in the daemon
+   (:class:`~companion.flight.release_check.ReleaseSupervisor`): a refused ack, no ack within
+   ``payload.release.ack_timeout_s`` or a ``release_unconfirmed`` physics check stops d̂_l at
+   once, and the report carries the ``release_check`` and the payload state it implies.
 
 Per mocap pose (100 Hz, with the SITL's noise and latency) the control law is stepped and the
 setpoint sent, and the same MCAP topics the daemon writes are logged: ``/config``, ``/pose``,
@@ -43,12 +46,14 @@ import numpy.typing as npt
 from companion.config import CompanionConfig
 from companion.control.design import DobDesign, design_for_mode
 from companion.control.law import ControlLaw
+from companion.flight.release_check import ReleaseSupervisor
 from companion.flight.sequencer import Phase
 from companion.flight.sim import SimFlight, SimRecorder
 from companion.flight.vehicle import Frame
 from companion.flightlog.trace import DropTrace, trace_from_messages
 from companion.metrics import compute_drop_metrics
 from companion.wire.mission import ActuationMode, DobSetting
+from sitl import mav
 from sitl.config import PlantConfig
 from sitl.vehicle import SimVehicle
 
@@ -82,6 +87,12 @@ class DropFlightConfig:
     design: DobDesign | None = None
     d_l: npt.NDArray[np.float64] | None = None
     method: str = "paper"
+    #: The payload actually on the plant, kg (``None``: ``mass_kg``; 0: none hooked) — a
+    #: request that does not match what the vehicle carries.
+    plant_payload_kg: float | None = None
+    #: Autopilot parameters set before the flight, e.g. ``{"PD_GRIPPER_TYPE": -1}`` (no
+    #: gripper: DO_GRIPPER is refused).
+    params: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(slots=True)
@@ -97,6 +108,8 @@ class DropFlight:
     vehicle_events: list[dict[str, Any]] = field(default_factory=list)
     design: DobDesign | None = None
     report: dict[str, Any] = field(default_factory=dict)
+    #: The release's verdict (ack, physics check, payload state after).
+    supervisor: ReleaseSupervisor | None = None
 
     def trace(self) -> DropTrace:
         """The in-memory :class:`DropTrace` (same content as read back from the log)."""
@@ -107,7 +120,8 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
     """Fly one drop (see the module docstring); write the MCAP log to ``log_path`` if given."""
     wall0 = time.monotonic()
     base_plant = cfg.plant or PlantConfig()
-    plant = base_plant.model_copy(update={"payload_mass_kg": cfg.mass_kg, "seed": cfg.seed})
+    on_plant = cfg.mass_kg if cfg.plant_payload_kg is None else cfg.plant_payload_kg
+    plant = base_plant.model_copy(update={"payload_mass_kg": on_plant, "seed": cfg.seed})
     plant = PlantConfig.model_validate(plant.model_dump())
     comp = cfg.companion or CompanionConfig()
     comp = comp.model_copy(
@@ -118,6 +132,8 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
         }
     )
     v = SimVehicle(plant, autopilot="px4")
+    for name, value in cfg.params.items():
+        v.params.set(name, float(value))
     hover = float(v.params.get("MPC_THR_HOVER"))
     design = cfg.design or design_for_mode(
         cfg.mode,
@@ -139,6 +155,20 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
     rec = SimRecorder(log_path, snapshot)
     flight = DropFlight(config=cfg, log_path=log_path, design=design)
     end_at = math.inf
+    supervisor: ReleaseSupervisor | None = None
+    ack_deadline_s = math.inf
+
+    def on_ack(result: int) -> None:
+        if supervisor is not None and supervisor.ack_result is None:
+            supervisor.on_ack(result)
+
+    def until(t_s: float) -> bool:
+        if supervisor is not None:
+            if supervisor.ack_result is None and t_s >= ack_deadline_s:
+                supervisor.on_ack(None)
+            if supervisor.check is None and supervisor.poll() is not None:
+                rec.write("/event", t_s, {"kind": "release_check", **supervisor.to_json()})
+        return t_s >= end_at - 1e-9
 
     def on_phase(phase: Phase, t_s: float) -> None:
         if phase is Phase.SWITCHING:
@@ -158,8 +188,13 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
         return True
 
     def released(t_s: float) -> None:
-        nonlocal end_at
+        nonlocal end_at, supervisor, ack_deadline_s
         flight.t_drop_s = t_s
+        supervisor = ReleaseSupervisor(law=law, config=comp, mass_kg=cfg.mass_kg, t0_s=t_s)
+        ack_deadline_s = t_s + comp.payload.release.ack_timeout_s
+        immediate = sim.vehicle.release_result
+        if immediate is not None and immediate != mav.MAV_RESULT_IN_PROGRESS:
+            supervisor.on_ack(immediate)  # answered at once (refused, or already satisfied)
         rec.write(
             "/event",
             t_s,
@@ -175,7 +210,7 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
         )
         end_at = t_s + cfg.record_s
 
-    sim = SimFlight(vehicle=v, law=law, recorder=rec, on_phase=on_phase)
+    sim = SimFlight(vehicle=v, law=law, recorder=rec, on_phase=on_phase, on_release_ack=on_ack)
     try:
         rec.write(
             "/event",
@@ -191,7 +226,7 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
         sim.take_off(cfg.hover_alt_m)
         sim.at(cfg.takeoff_s, engage)
         sim.run(
-            lambda t: t >= end_at - 1e-9,
+            until,
             max_t_s=cfg.takeoff_s + cfg.settle_s + cfg.record_s + 60.0,
             what="drop flight",
         )
@@ -218,6 +253,13 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
             "ss_err_m": met.ss_err_m,
             "log": None if log_path is None else str(log_path),
         }
+        if supervisor is not None:
+            flight.supervisor = supervisor
+            check = supervisor.check
+            flight.report.update(
+                release_check=None if check is None else check.outcome.value,
+                release=supervisor.to_json(),
+            )
         rec.write("/drop_report", v.time_s, flight.report)
     finally:
         rec.close()

@@ -125,6 +125,14 @@ class ReplyCode(StrEnum):
     #: the autopilot's set-up fails a check the daemon makes before flying (see ``status``)
     PREFLIGHT = "preflight"
     ABORTED = "aborted"  #: accepted, but stopped before completing
+    #: the autopilot refused the release or did not acknowledge it in time (payload kept)
+    RELEASE_REFUSED = "release_refused"
+    #: acknowledged, but the vehicle did not get lighter (the payload may still hang on)
+    RELEASE_UNCONFIRMED = "release_unconfirmed"
+    #: the vehicle got lighter by a weight other than the requested mass's
+    MASS_MISMATCH = "mass_mismatch"
+    #: too little free disk for the flight log and the state file (see ``log.min_free_mb``)
+    DISK_FULL = "disk_full"
     UNSUPPORTED = "unsupported"  #: the daemon does not offer this command
     # request checks (server)
     UNAUTHENTICATED = "unauthenticated"  #: no auth block where one is required
@@ -254,6 +262,10 @@ class DropReport(Reply):
     )
     max_sample_gap_s: float | None = Field(
         default=None, description="longest time between two control samples in the window, s"
+    )
+    release_check: str | None = Field(
+        default=None,
+        description="the physics verdict: release_confirmed, release_unconfirmed, mass_mismatch",
     )
 
 
