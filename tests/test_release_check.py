@@ -36,8 +36,10 @@ def test_accepted_hybrid_release_plays_the_learning_signal() -> None:
     """The reference for the refused case: an accepted, confirmed release plays d̂_l."""
     f = _fly(dob="hybrid", d_l=D_L)
     sup = f.supervisor
-    assert sup is not None and sup.accepted
-    assert sup.check is not None and sup.check.outcome is ReleaseOutcome.CONFIRMED
+    assert sup is not None
+    assert sup.accepted
+    assert sup.check is not None
+    assert sup.check.outcome is ReleaseOutcome.CONFIRMED
     assert sup.learning_stopped is None
     assert sup.payload_after is PayloadAfter.RELEASED
     assert np.count_nonzero(_d_hat_l_after_release(f)) >= 700
@@ -49,10 +51,12 @@ def test_refused_release_plays_no_learning_signal_and_keeps_the_payload() -> Non
     f = _fly(dob="hybrid", d_l=D_L, params={"PD_GRIPPER_TYPE": -1})
     sup = f.supervisor
     assert sup is not None
-    assert sup.ack_result == mav.MAV_RESULT_UNSUPPORTED and sup.refused
+    assert sup.ack_result == mav.MAV_RESULT_UNSUPPORTED
+    assert sup.refused
     assert sup.learning_stopped == f"release ack {mav.MAV_RESULT_UNSUPPORTED}"
     assert not np.any(_d_hat_l_after_release(f))
-    assert sup.check is not None and sup.check.outcome is ReleaseOutcome.UNCONFIRMED
+    assert sup.check is not None
+    assert sup.check.outcome is ReleaseOutcome.UNCONFIRMED
     assert sup.payload_after is PayloadAfter.ATTACHED
     assert f.report["release_check"] == "release_unconfirmed"
 
@@ -62,14 +66,16 @@ def test_unacknowledged_release_stops_the_learning_signal_at_the_ack_timeout() -
     stops at the timeout; the weight did leave, so the state is ``release_pending``."""
     f = _fly(dob="hybrid", d_l=D_L, params={"PD_GRIPPER_TO": 10.0})
     sup = f.supervisor
-    assert sup is not None and sup.ack_result == "timeout"
+    assert sup is not None
+    assert sup.ack_result == "timeout"
     assert sup.learning_stopped == "release ack timeout"
     t = np.array([m["t_s"] for m in f.messages["/dob"]]) - f.t_drop_s
     d_l = np.array([m["d_hat_l"] for m in f.messages["/dob"]])
     timeout_s = CompanionConfig().payload.release.ack_timeout_s
     assert np.all(d_l[(t >= 0.0) & (t < timeout_s - 0.02)] != 0.0)
     assert not np.any(d_l[t > timeout_s + 0.02])
-    assert sup.check is not None and sup.check.outcome is ReleaseOutcome.CONFIRMED
+    assert sup.check is not None
+    assert sup.check.outcome is ReleaseOutcome.CONFIRMED
     assert sup.payload_after is PayloadAfter.RELEASE_PENDING
 
 
@@ -81,7 +87,8 @@ def test_heavier_payload_than_requested_is_a_mass_mismatch(dob: str) -> None:
         kw["d_l"] = np.zeros(770)
     f = _fly(**kw)
     sup = f.supervisor
-    assert sup is not None and sup.check is not None
+    assert sup is not None
+    assert sup.check is not None
     assert sup.check.outcome is ReleaseOutcome.MASS_MISMATCH, sup.check
     assert sup.check.estimated_mass_kg > 0.12
     assert sup.payload_after is PayloadAfter.RELEASED
@@ -92,8 +99,10 @@ def test_payload_that_does_not_fall_is_unconfirmed_and_stops_the_signal() -> Non
     d̂_l cut at the check (1 s), the state stays ``release_pending``."""
     f = _fly(dob="hybrid", d_l=D_L, plant_payload_kg=0.0)
     sup = f.supervisor
-    assert sup is not None and sup.accepted
-    assert sup.check is not None and sup.check.outcome is ReleaseOutcome.UNCONFIRMED
+    assert sup is not None
+    assert sup.accepted
+    assert sup.check is not None
+    assert sup.check.outcome is ReleaseOutcome.UNCONFIRMED
     assert sup.learning_stopped == "release_unconfirmed"
     t = np.array([m["t_s"] for m in f.messages["/dob"]]) - f.t_drop_s
     d_l = np.array([m["d_hat_l"] for m in f.messages["/dob"]])
@@ -115,7 +124,8 @@ def test_payload_that_does_not_fall_is_unconfirmed_and_stops_the_signal() -> Non
 def test_matching_payload_is_confirmed(kw: dict[str, object], seed: int) -> None:
     f = fly_drop(DropFlightConfig(**{"mass_kg": 0.095, "settle_s": 6.0, "seed": seed, **kw}))  # type: ignore[arg-type]
     sup = f.supervisor
-    assert sup is not None and sup.check is not None
+    assert sup is not None
+    assert sup.check is not None
     assert sup.check.outcome is ReleaseOutcome.CONFIRMED, sup.check
     assert sup.payload_after is PayloadAfter.RELEASED
 
@@ -154,6 +164,7 @@ def test_judge_release_thresholds() -> None:
     ]:
         d = np.where(t > 100.0, factor * step, 0.0)
         v = judge_release(_window(t, d), 100.0, **kw)  # type: ignore[arg-type]
-        assert v is not None and v.outcome is outcome, (factor, v)
+        assert v is not None
+        assert v.outcome is outcome, (factor, v)
     # not judged before delay_s of samples
     assert judge_release(_window(t[:50], np.zeros(50)), 100.0, **kw) is None  # type: ignore[arg-type]
