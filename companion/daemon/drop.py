@@ -245,13 +245,14 @@ class DropSequence:
                 ack = task.result()
             if sup.ack_result is None:
                 result = ack.get("result")
-                sup.on_ack(result if isinstance(result, int) else None)
+                sup.on_ack(result if isinstance(result, int) else None, t_s=time.monotonic())
 
         ack_task.add_done_callback(on_ack)
         give_up = ack_deadline + cfg.payload.release_check.delay_s + 2.0
         while loop.time() < give_up:
             if sup.ack_result is None and loop.time() >= ack_deadline:
-                sup.on_ack(None)  # no ack in time: as refused (MAVSDK may still be waiting)
+                # no ack in time: as refused (MAVSDK may still be waiting)
+                sup.on_ack(None, t_s=time.monotonic())
                 ack = {"error": f"no ack within {cfg.payload.release.ack_timeout_s:g} s"}
             sup.poll()
             lost = self.failsafe.reason is not None or not self.sequencer.controlling
@@ -259,7 +260,7 @@ class DropSequence:
                 break
             await asyncio.sleep(_SUPERVISE_PERIOD_S)
         if sup.ack_result is None:
-            sup.on_ack(None)
+            sup.on_ack(None, t_s=time.monotonic())
         self.recorder.event(time.monotonic(), "release_ack", result=ack.get("result"), ack=ack)
         return ack
 

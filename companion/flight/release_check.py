@@ -200,6 +200,8 @@ class ReleaseSupervisor:
         self.check: ReleaseCheck | None = None
         #: Why d̂_l was stopped early (``None``: it was not).
         self.learning_stopped: str | None = None
+        #: When the ack's outcome became known (the caller's clock, s).
+        self.ack_t_s: float | None = None
 
     @property
     def refused(self) -> bool:
@@ -215,9 +217,11 @@ class ReleaseSupervisor:
             self.learning_stopped = why
             self.law.stop_learning_signal()
 
-    def on_ack(self, result: int | None) -> None:
-        """The final ack (MAV_RESULT) or ``None`` for no ack within the timeout."""
+    def on_ack(self, result: int | None, *, t_s: float | None = None) -> None:
+        """The final ack (MAV_RESULT) or ``None`` for no ack within the timeout, known at
+        ``t_s`` (the control clock, for the log)."""
         self.ack_result = "timeout" if result is None else int(result)
+        self.ack_t_s = t_s
         if self.refused:
             self._stop_learning(f"release ack {self.ack_result}")
 
@@ -258,6 +262,7 @@ class ReleaseSupervisor:
         """For the ``release_check`` event and the drop reply."""
         return {
             "ack_result": self.ack_result,
+            "ack_t_s": self.ack_t_s,
             "check": None if self.check is None else self.check.to_json(),
             "learning_stopped": self.learning_stopped,
             "payload_after": self.payload_after.value,

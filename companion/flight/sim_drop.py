@@ -160,12 +160,12 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
 
     def on_ack(result: int) -> None:
         if supervisor is not None and supervisor.ack_result is None:
-            supervisor.on_ack(result)
+            supervisor.on_ack(result, t_s=v.time_s)
 
     def until(t_s: float) -> bool:
         if supervisor is not None:
             if supervisor.ack_result is None and t_s >= ack_deadline_s:
-                supervisor.on_ack(None)
+                supervisor.on_ack(None, t_s=t_s)
             if supervisor.check is None and supervisor.poll() is not None:
                 rec.write("/event", t_s, {"kind": "release_check", **supervisor.to_json()})
         return t_s >= end_at - 1e-9
@@ -194,7 +194,9 @@ def fly_drop(cfg: DropFlightConfig, *, log_path: Path | None = None) -> DropFlig
         ack_deadline_s = t_s + comp.payload.release.ack_timeout_s
         immediate = sim.vehicle.release_result
         if immediate is not None and immediate != mav.MAV_RESULT_IN_PROGRESS:
-            supervisor.on_ack(immediate)  # answered at once (refused, or already satisfied)
+            supervisor.on_ack(
+                immediate, t_s=t_s
+            )  # answered at once (refused, or already satisfied)
         rec.write(
             "/event",
             t_s,
