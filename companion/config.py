@@ -222,10 +222,11 @@ class PayloadConfig(_Model):
     release_check: ReleaseCheckConfig = ReleaseCheckConfig()
     #: Drop window recorded from the release command (paper: 7.7 s).
     window_s: float = Field(7.7, gt=1.0)
-    #: On start with no usable persisted payload state (fresh state directory, corrupt file),
-    #: a vehicle that is disarmed on the ground counts as loaded: the operator put a payload
-    #: on before starting the daemon. For the SITL and demos; off in production, where the
-    #: operator confirms with ``python -m mission payload-attached``. Never overrides a
+    #: On the first start on a fresh state directory (no state file ever written), a
+    #: vehicle that is disarmed on the ground counts as loaded: the operator put a payload on
+    #: before starting the daemon. For the SITL and demos; off in production, where the
+    #: operator confirms with ``companion payload attached`` (daemon stopped). Never applies
+    #: to a corrupt, unreadable or foreign state file (it may hide a release), nor overrides a
     #: persisted ``released`` / ``release_pending`` state, nor a vehicle in the air.
     assume_attached_on_start: bool = False
 
@@ -234,7 +235,13 @@ class FailsafeConfig(_Model):
     """Stale mocap and lost-link behaviour."""
 
     stale_mocap_timeout_s: float = Field(0.2, gt=0.0)
-    stale_mocap_action: Literal["hold", "land"] = "hold"
+    #: What the autopilot is told when mocap goes stale. ``land`` (default): in a mocap lab
+    #: the mocap *is* the position source, so once it is stale PX4 without GPS and without
+    #: vision has no position estimate and cannot hold a position — it would fall back to a
+    #: descent (land) itself. ``land`` descends where the vehicle is (attitude and the
+    #: barometer/range sensor suffice). ``hold`` only where the autopilot has another
+    #: position source (GPS outdoors, optical flow), or in the SITL.
+    stale_mocap_action: Literal["hold", "land"] = "land"
     #: Without a HEARTBEAT for this long the link counts as lost (MAVSDK uses 3 s).
     link_lost_timeout_s: float = Field(3.0, gt=0.0)
     reconnect_initial_s: float = Field(0.5, gt=0.0)
@@ -256,6 +263,16 @@ class LogConfig(_Model):
     directory: Path | None = None
     #: Rotate to a new file after this many megabytes.
     rotate_mb: float = Field(256.0, gt=0.0)
+    #: Retention, applied when the daemon opens its log (:mod:`companion.flightlog.files`):
+    #: logs older than ``max_age_days`` are deleted, then the oldest until all take at most
+    #: ``max_total_mb``; the current log is never deleted. A daemon log grows by about
+    #: 1.3 MB per minute of flight (21 kB/s measured on an in-process drop flight), so the
+    #: default 4000 MB keeps some 50 hours of flight on a 16–32 GB SD card.
+    max_total_mb: float = Field(4000.0, gt=0.0)
+    max_age_days: float = Field(90.0, gt=0.0)
+    #: ``takeoff`` and ``drop`` are refused ``disk_full`` when the log or the state
+    #: directory has less than this free (megabytes; ~4 h of logging at the rate above).
+    min_free_mb: float = Field(300.0, ge=0.0)
 
 
 class StateConfig(_Model):

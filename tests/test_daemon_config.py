@@ -22,7 +22,8 @@ def test_daemon_config_defaults_fly_the_sitl() -> None:
     assert cfg.payload.capacity_kg == pytest.approx(0.19)
     assert cfg.payload.release.method == "gripper"
     assert cfg.failsafe.stale_mocap_timeout_s == pytest.approx(0.2)
-    assert cfg.failsafe.stale_mocap_action == "hold"
+    # a mocap lab: without mocap the autopilot has no position to hold (PX4 would descend)
+    assert cfg.failsafe.stale_mocap_action == "land"
     assert cfg.failsafe.resume_offboard_after_reconnect is False
 
 
@@ -32,7 +33,7 @@ def test_daemon_config_toml_overrides(tmp_path: Path) -> None:
     p.write_text(
         '[vehicle]\nname = "drone7"\n[control]\nmode = "position"\ndob = "hybrid"\n'
         'design_file = "design.json"\n[payload.release]\nmethod = "servo"\nservo_pwm = 1100\n'
-        '[failsafe]\nstale_mocap_action = "land"\n'
+        '[failsafe]\nstale_mocap_action = "hold"\n'
     )
     cfg = load_config(p)
     assert cfg.mocap_key == "vicon/drone7/pose"
@@ -40,7 +41,7 @@ def test_daemon_config_toml_overrides(tmp_path: Path) -> None:
     assert cfg.control.dob == "hybrid"
     assert cfg.control.design_file == tmp_path / "design.json"
     assert cfg.payload.release.servo_pwm == 1100
-    assert cfg.failsafe.stale_mocap_action == "land"
+    assert cfg.failsafe.stale_mocap_action == "hold"
     assert cfg.snapshot()["vehicle"]["name"] == "drone7"
 
 

@@ -80,7 +80,12 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[FaultFlight]:
     notify = NotifyListener(sock_dir / "notify.sock")
     notify.start()
     env = {"NOTIFY_SOCKET": str(notify.path), "WATCHDOG_USEC": str(_WATCHDOG_USEC)}
-    extra = "[debug]\nallow_stall = true\n[payload]\nassume_attached_on_start = true\n"
+    # The SITL's autopilot has a position source besides the mocap, so it can hold (the
+    # daemon's default for a mocap lab is land).
+    extra = (
+        "[debug]\nallow_stall = true\n[payload]\nassume_attached_on_start = true\n"
+        '[failsafe]\nstale_mocap_action = "hold"\n'
+    )
     try:
         with (
             running_sitl(plant=plant) as sitl,

@@ -201,3 +201,35 @@ def test_default_state_directory_prefers_systemd() -> None:
         "/var/lib/companion"
     )
     assert default_state_directory({"XDG_STATE_HOME": "/s"}) == Path("/s/companion")
+
+
+def test_state_directory_lock_refuses_a_second_holder(tmp_path: Path) -> None:
+    """One daemon per state directory: a second lock fails at once naming the holder's pid;
+    the lock is free again once released."""
+    from companion.daemon.state_store import StateDirectoryLockedError, lock_state_directory
+
+    with lock_state_directory(tmp_path) as path:
+        with (
+            pytest.raises(StateDirectoryLockedError, match=f"pid {os.getpid()}"),
+            lock_state_directory(tmp_path),
+        ):
+            pass
+        assert path.read_text().strip() == str(os.getpid())
+    with lock_state_directory(tmp_path):
+        pass
+
+
+def test_corrupt_file_is_not_a_fresh_start(tmp_path: Path) -> None:
+    """A corrupt file reads unknown and not fresh; so does the next start, after the corrupt
+    file was moved aside (no file, but not a first start)."""
+    store = _store(tmp_path)
+    store.record_released(mass_kg=0.1)
+    store.path.write_text("{not json")
+    first = _store(tmp_path).load()
+    assert first.payload is PayloadState.UNKNOWN
+    assert not first.fresh
+    second = _store(tmp_path).load()
+    assert second.payload is PayloadState.UNKNOWN
+    assert not second.fresh
+    assert "corrupt" in second.reason
+    assert _store(tmp_path / "new").load().fresh

@@ -3,7 +3,8 @@ payload state (``<state dir>/payload-state.json``, see :mod:`companion.daemon.st
 
 ``attached`` is the operator's confirmation after loading a payload: it records the payload
 ``attached`` so the next daemon start allows one drop. Run it while the daemon is stopped
-(the daemon reads the file at start and keeps the state in memory while it runs).
+(the daemon reads the file at start and keeps the state in memory while it runs): while a
+daemon holds the state directory it is refused.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import json
 from pathlib import Path
 
 from companion.config import load_config
-from companion.daemon.state_store import StateStore, StateStoreError
+from companion.daemon.state_store import StateStore, StateStoreError, lock_state_directory
 from companion.errors import CompanionError
 
 __all__ = ["add_arguments", "run"]
@@ -34,7 +35,9 @@ def run(args: argparse.Namespace) -> int:
     store = StateStore(state_dir=cfg.state_directory, vehicle=cfg.vehicle.name)
     if args.action == "attached":
         try:
-            state = store.record_attached(mass_kg=args.mass_kg, source="operator")
+            # the daemon holds the lock while it runs (and keeps the state in memory)
+            with lock_state_directory(cfg.state_directory):
+                state = store.record_attached(mass_kg=args.mass_kg, source="operator")
         except (StateStoreError, ValueError) as exc:
             print(f"error: {exc}")
             return 1

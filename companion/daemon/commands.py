@@ -16,6 +16,7 @@ from companion.config import CompanionConfig
 from companion.daemon import preflight
 from companion.daemon.busy import CommandSlot
 from companion.daemon.control_loop import ControlLoop
+from companion.daemon.disk import disk_refusal
 from companion.daemon.drop import DropSequence
 from companion.daemon.failsafe import Failsafe
 from companion.daemon.hover import HoverDetector
@@ -117,6 +118,9 @@ class MissionCommands:
                 ReplyCode.PREFLIGHT,
                 preflight.format_findings(preflight.errors(self.preflight_findings)),
             )
+        full = disk_refusal(self.config)
+        if full is not None:
+            return full
         h = self.config.hover
         with self.slot.hold("takeoff"):
             try:

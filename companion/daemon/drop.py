@@ -6,7 +6,8 @@ Order of the checks (the first failing one is the refusal code, nothing moves):
 2. mass finite and > 0 → else ``invalid_mass``; ≤ capacity → else ``mass_over_capacity``;
 3. payload not yet released → else ``already_released`` (released, or a release pending from
    before a crash); the persisted payload state (:mod:`companion.daemon.state_store`) allows a
-   drop → else ``payload_unknown`` (never confirmed attached);
+   drop → else ``payload_unknown`` (never confirmed attached); the log and state directories
+   have ``log.min_free_mb`` free → else ``disk_full`` (:mod:`companion.daemon.disk`);
 4. no failsafe active → else ``failsafe``;
 5. armed → ``not_armed``; the daemon is in control and the autopilot in offboard (GUIDED) →
    ``not_offboard``; hovering steadily within tolerance → ``not_hovering``;
@@ -70,6 +71,7 @@ from companion.config import CompanionConfig
 from companion.control.law import ControlLaw
 from companion.daemon.busy import CommandSlot
 from companion.daemon.control_loop import ControlLoop
+from companion.daemon.disk import disk_refusal
 from companion.daemon.failsafe import Failsafe
 from companion.daemon.flight_vehicle import MavsdkFlightVehicle
 from companion.daemon.hover import HoverDetector
@@ -165,6 +167,9 @@ class DropSequence:
                 ReplyCode.PAYLOAD_UNKNOWN,
                 f"no payload is confirmed attached ({record.reason or record.payload.value})",
             )
+        full = disk_refusal(cfg)  # the drop writes the state file and its log
+        if full is not None:
+            return full
         if self.failsafe.reason is not None:
             return refuse(ReplyCode.FAILSAFE, f"failsafe active: {self.failsafe.reason}")
         st = self.link.state

@@ -32,14 +32,24 @@ class PayloadTracker:
         * ``released`` / ``release_pending`` on disk → released: never released again
           (pending means a crash between persisting and the ack: it may have gone).
         * ``attached`` on disk → attached, drops allowed.
-        * ``unknown`` (no file, corrupt, other vehicle) → drops refused ``payload_unknown``,
-          unless ``payload.assume_attached_on_start`` and the vehicle is disarmed on the
-          ground (``on_ground``: the operator loaded it before starting): then recorded
-          ``attached``. MAVLink has no standard gripper-state report, so the vehicle cannot
-          confirm more.
+        * ``unknown`` (no file, corrupt, other vehicle) → drops refused ``payload_unknown``
+          until the operator sets the payload state (``companion payload attached``).
+          ``payload.assume_attached_on_start`` resolves only a *fresh* state directory (no
+          file was ever written there) with the vehicle disarmed on the ground (``on_ground``:
+          the operator loaded it before starting): then recorded ``attached``. A corrupt,
+          unreadable or foreign file stays ``unknown`` — it may hide a ``released`` or
+          ``release_pending`` record. MAVLink has no standard gripper-state report, so the
+          vehicle cannot confirm more.
         """
         stored = self.store.load()
-        if stored.payload is PayloadState.UNKNOWN and self.config.payload.assume_attached_on_start:
+        assume = self.config.payload.assume_attached_on_start
+        if stored.payload is PayloadState.UNKNOWN and assume and not stored.fresh:
+            log.error(
+                "payload state unknown (%s): assume_attached_on_start applies to a fresh state "
+                "directory only; drops refused until the operator sets the payload state",
+                stored.reason,
+            )
+        elif stored.payload is PayloadState.UNKNOWN and assume:
             if on_ground:
                 try:
                     stored = self.store.record_attached(mass_kg=None, source="config")

@@ -4,7 +4,9 @@ Entered in this order (and left in reverse, so control is handed back to the aut
 the MAVLink link is still open, and the log is finished last):
 
 1. the zenoh session (connects to the mocap source, listens for the mission client);
-2. the flight log (:class:`~companion.flightlog.FlightLogWriter`, its own writer thread);
+0. the lock on the state directory (a second daemon on it refuses to start);
+2. the flight log (:class:`~companion.flightlog.FlightLogWriter`, its own writer thread) on a
+   new, uniquely named file, old logs pruned (:mod:`companion.flightlog.files`);
 3. the vehicle link (:class:`~companion.daemon.vehicle_link.VehicleLink`, telemetry loops);
    the payload state is reconciled with it (:mod:`companion.daemon.payload`);
 4. the control law and the flight sequencer (:mod:`companion.flight.sequencer`) over the
@@ -29,7 +31,6 @@ import gc
 import logging
 import time
 from contextlib import AsyncExitStack
-from datetime import UTC, datetime
 from pathlib import Path
 
 from companion.config import CompanionConfig
@@ -49,11 +50,11 @@ from companion.daemon.mocap_input import MocapInput
 from companion.daemon.offboard import OffboardEntry
 from companion.daemon.payload import PayloadTracker
 from companion.daemon.recording import run_telemetry
-from companion.daemon.state_store import StateStore
+from companion.daemon.state_store import StateStore, lock_state_directory
 from companion.daemon.vehicle_link import VehicleLink
 from companion.daemon.watchdog import SystemdNotifier, Watchdog
 from companion.flight.sequencer import FlightSequencer
-from companion.flightlog import FlightLogWriter
+from companion.flightlog.files import enforce_retention, open_flight_log
 from companion.flightlog.recorder import FlightRecorder
 from companion.tasks import AsyncResource, cancel_and_wait
 from companion.wire.session import open_session
@@ -97,21 +98,25 @@ class CompanionService(AsyncResource):
 
     async def _enter(self, cfg: CompanionConfig) -> None:
         st = self._stack
+        # One daemon per state directory, before anything is opened or written.
+        st.enter_context(lock_state_directory(cfg.state_directory))
         session = open_session(
             listen=cfg.zenoh.listen, connect=cfg.zenoh.connect, extra_json5=cfg.zenoh.extra
         )
         st.callback(session.close)
-        directory = cfg.log_directory
-        directory.mkdir(parents=True, exist_ok=True)
-        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
-        self.log_path = directory / f"flight-{cfg.vehicle.name}-{stamp}.mcap"
-        writer = st.enter_context(
-            FlightLogWriter(
-                self.log_path,
-                config_snapshot=cfg.snapshot(),
-                rotate_bytes=int(cfg.log.rotate_mb * 1e6),
-                overwrite=True,
-            )
+        writer = open_flight_log(  # started: a file of that name is now this run's
+            cfg.log_directory,
+            cfg.vehicle.name,
+            config_snapshot=cfg.snapshot(),
+            rotate_bytes=int(cfg.log.rotate_mb * 1e6),
+        )
+        st.callback(writer.close)
+        self.log_path = writer.path
+        enforce_retention(
+            cfg.log_directory,
+            max_total_bytes=int(cfg.log.max_total_mb * 1e6),
+            max_age_s=cfg.log.max_age_days * 86400.0,
+            keep=writer.paths,
         )
         recorder = FlightRecorder(writer)
         link = await st.enter_async_context(VehicleLink(config=cfg))

@@ -30,6 +30,12 @@ raises: a bad file is logged, moved aside as ``payload-state.json.corrupt`` for 
 and read as ``unknown``. :meth:`save` raises :class:`StateStoreError`; a caller that cannot
 record ``release_pending`` must not send the release.
 
+One daemon per state directory: :func:`lock_state_directory` takes an exclusive ``flock`` on
+``<state_dir>/.lock`` (holding the holder's pid) for the daemon's lifetime; a second daemon, or
+``companion payload attached`` while a daemon runs, fails at once with
+:class:`StateDirectoryLockedError` naming the holder. The kernel drops the lock when its
+process dies, so a crashed daemon never leaves a stale lock.
+
 >>> import tempfile
 >>> store = StateStore(state_dir=Path(tempfile.mkdtemp()), vehicle="drone1")
 >>> store.load().payload, store.load().drop_allowed
@@ -43,13 +49,15 @@ True
 
 from __future__ import annotations
 
+import contextlib
 import enum
+import fcntl
 import hashlib
 import json
 import logging
 import os
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Final
@@ -60,16 +68,20 @@ from companion.atomic import atomic_write_bytes
 from companion.errors import CompanionError
 
 __all__ = [
+    "LOCK_FILENAME",
     "STATE_FILENAME",
     "PayloadState",
+    "StateDirectoryLockedError",
     "StateStore",
     "StateStoreError",
     "VehicleState",
+    "lock_state_directory",
 ]
 
 logger = logging.getLogger(__name__)
 
 STATE_FILENAME: Final = "payload-state.json"
+LOCK_FILENAME: Final = ".lock"
 SCHEMA_VERSION: Final = 1
 _MAX_FILE_BYTES: Final = 64 * 1024
 
@@ -80,6 +92,41 @@ class StateStoreError(CompanionError):
     def __init__(self, path: Path, message: str) -> None:
         super().__init__(f"state file {path}: {message}")
         self.path = path
+
+
+class StateDirectoryLockedError(StateStoreError):
+    """Another process (a running daemon) holds the state directory."""
+
+
+@contextlib.contextmanager
+def lock_state_directory(state_dir: str | Path) -> Iterator[Path]:
+    """Hold the state directory exclusively (see the module docstring); yields the lock
+    file. Raises :class:`StateDirectoryLockedError` at once if it is held, or
+    :class:`StateStoreError` if the directory or the lock file cannot be used."""
+    directory = Path(state_dir)
+    path = directory / LOCK_FILENAME
+    try:
+        directory.mkdir(mode=0o700, parents=True, exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
+    except OSError as exc:
+        raise StateStoreError(path, f"cannot open the lock file: {exc}") from exc
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+            raise StateDirectoryLockedError(
+                path,
+                f"held by another companion process (pid {holder}): one daemon per state "
+                "directory — stop it first",
+            ) from None
+        except OSError as exc:
+            raise StateStoreError(path, f"cannot lock: {exc}") from exc
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield path
+    finally:
+        os.close(fd)  # releases the lock
 
 
 class PayloadState(enum.Enum):
@@ -109,6 +156,9 @@ class VehicleState:
     updated_at_unix_s: float | None = None
     source: str = "daemon"
     reason: str = ""
+    #: ``unknown`` because no state was ever written here (no file, none moved aside as
+    #: corrupt): the only ``unknown`` that ``payload.assume_attached_on_start`` may resolve.
+    fresh: bool = False
 
     @property
     def drop_allowed(self) -> bool:
@@ -170,8 +220,17 @@ class StateStore:
             with self._path.open("rb") as f:
                 raw = f.read(_MAX_FILE_BYTES + 1)
         except FileNotFoundError:
+            aside = self._corrupt_path()
+            if aside.exists():
+                logger.error(
+                    "no payload state at %s but a corrupt one was moved aside (%s): payload "
+                    "unknown, drops refused until the operator sets the payload state",
+                    self._path,
+                    aside,
+                )
+                return self._unknown(f"no state file; a corrupt one is at {aside.name}")
             logger.info("no payload state at %s (first start?): payload unknown", self._path)
-            return self._unknown("no state file")
+            return replace(self._unknown("no state file"), fresh=True)
         except OSError as exc:
             logger.error("cannot read %s (%s): payload unknown, drops refused", self._path, exc)
             return self._unknown(f"unreadable: {exc.strerror}")
@@ -227,8 +286,11 @@ class StateStore:
             where = ".".join(str(p) for p in first["loc"]) or "<root>"
             raise ValueError(f"{where}: {first['msg']}") from exc
 
+    def _corrupt_path(self) -> Path:
+        return self._path.with_name(self._path.name + ".corrupt")
+
     def _quarantine(self) -> None:
-        aside = self._path.with_name(self._path.name + ".corrupt")
+        aside = self._corrupt_path()
         try:
             os.replace(self._path, aside)
         except OSError as exc:

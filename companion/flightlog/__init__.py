@@ -11,13 +11,19 @@ from companion.flightlog.reader import (
     topic_array,
 )
 from companion.flightlog.schemas import TOPIC_SCHEMAS, TOPICS, TopicSchema
-from companion.flightlog.writer import FlightLogError, FlightLogWriter, rotated_path
+from companion.flightlog.writer import (
+    FlightLogError,
+    FlightLogExistsError,
+    FlightLogWriter,
+    rotated_path,
+)
 
 __all__ = [
     "TOPICS",
     "TOPIC_SCHEMAS",
     "FlightLog",
     "FlightLogError",
+    "FlightLogExistsError",
     "FlightLogWriter",
     "Record",
     "TopicSchema",

@@ -52,15 +52,21 @@ from companion import __version__
 from companion.errors import CompanionError
 from companion.flightlog.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, TOPIC_SCHEMAS
 
-__all__ = ["FlightLogError", "FlightLogWriter", "rotated_path"]
+__all__ = ["FlightLogError", "FlightLogExistsError", "FlightLogWriter", "rotated_path"]
 
 _log = logging.getLogger(__name__)
 
 _STOP: Final = object()
+#: Existing rotated files skipped before rotation gives up.
+_MAX_ROTATION_SKIPS: Final = 100
 
 
 class FlightLogError(CompanionError):
     """The flight log cannot be used (closed, unknown topic, existing file, I/O failure)."""
+
+
+class FlightLogExistsError(FlightLogError):
+    """A file of the log's name (or of its first rotation) exists and is not overwritten."""
 
 
 def rotated_path(path: Path, index: int) -> Path:
@@ -267,9 +273,12 @@ class FlightLogWriter:
         if not self._overwrite:
             for candidate in (self.path, rotated_path(self.path, 1)):
                 if candidate.exists():
-                    raise FlightLogError(f"refusing to overwrite existing log {candidate}")
+                    raise FlightLogExistsError(f"refusing to overwrite existing log {candidate}")
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = self._open_file(exclusive=not self._overwrite)
+        try:  # exclusive create: the check above can race with another writer
+            self._file = self._open_file(exclusive=not self._overwrite)
+        except FileExistsError as exc:
+            raise FlightLogExistsError(f"refusing to overwrite existing log {self.path}") from exc
         self._open = True
         if self._background:
             self._thread = threading.Thread(
@@ -380,6 +389,19 @@ class FlightLogWriter:
         _log.info("flight log %s opened", path)
         return f
 
+    def _open_next_rotation(self) -> _McapFile:
+        """The next rotated file; an index whose file exists (left by another run) is
+        skipped, never overwritten."""
+        for _ in range(_MAX_ROTATION_SKIPS):
+            self._file_index += 1
+            try:
+                return self._open_file(exclusive=not self._overwrite)
+            except FileExistsError:
+                _log.warning(
+                    "flight log %s exists, skipped", rotated_path(self.path, self._file_index)
+                )
+        raise FlightLogExistsError(f"no free rotation index for {self.path}")
+
     def _fail(self, exc: BaseException) -> None:
         if self.error is None:
             self.error = exc
@@ -404,8 +426,7 @@ class FlightLogWriter:
             if self._rotate_bytes is not None and self._file.size_bytes() > self._rotate_bytes:
                 self._file.finish()
                 self._file = None
-                self._file_index += 1
-                self._file = self._open_file(exclusive=False)
+                self._file = self._open_next_rotation()
         except (OSError, ValueError) as exc:
             self._fail(exc)
 
