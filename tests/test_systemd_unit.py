@@ -208,3 +208,18 @@ def test_systemd_unit_memory_deny_write_execute_compatible() -> None:
         pytest.skip(proc.stdout.strip())
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert proc.stdout.strip().endswith("OK"), proc.stdout + proc.stderr
+
+
+def test_systemd_unit_network_core_and_memory_limits() -> None:
+    """Deny-by-default IP firewall with loopback and the documented lab subnet, no core
+    dumps (they would hold the token), a memory ceiling with margin over the daemon's RSS."""
+    s = _directives("Service")
+    assert s["IPAddressDeny"] == ["any"]
+    assert s["IPAddressAllow"] == ["localhost", "192.0.2.0/24"]
+    assert s["LimitCORE"] == ["0"]
+    assert s["MemoryMax"] == ["384M"]
+    guide = (ROOT / "docs" / "deployment.md").read_text()
+    assert "192.0.2.0/24" in guide
+    # the guide warns against binding every interface but never configures it
+    assert not re.search(r'mavlink_url\s*=\s*"udpin://0\.0\.0\.0', guide)
+    assert "udpin://127.0.0.1:14540" in guide
