@@ -188,9 +188,8 @@ class ReleaseCheckConfig(_Model):
     mass_tolerance`` → ``mass_mismatch``; else ``release_confirmed``. Measured on the
     in-process built-in SITL (``fly_drop``, thrust mode, 0.095 kg requested): ratio 0.84–1.00
     over seeds 0, 3, 7 with the standard DOB, 1.03 with the DOB off; 0.145 kg on the plant:
-    1.35 and 1.50; nothing on the plant: −0.04. Position mode, standard DOB: 0.98 (0.145 kg:
-    1.48); with the DOB off 0.45, because the built-in position P̂ (the paper's eq. 34) is
-    not the SITL's loop — a position-mode check needs the vehicle's identified P̂.
+    1.35 and 1.50; nothing on the plant: −0.04. Position mode: 0.98 (standard DOB) and
+    0.94 (DOB off), 0.145 kg on the plant 1.50 and 1.43, nothing on the plant 0.01.
     """
 
     delay_s: float = Field(1.0, gt=0.0, le=5.0)
@@ -203,8 +202,8 @@ class ReleaseCheckConfig(_Model):
     #: THR_MDL_FAC linearises the motors.
     thrust_curve_k: float = Field(0.3, ge=0.0, le=1.0)
     #: Position mode: the autopilot's altitude loop (PX4 MPC_Z_P 1/s, MPC_Z_VEL_P_ACC 1/s,
-    #: MPC_Z_VEL_I_ACC 1/s²; PX4 defaults), through which the weight step ``Δa`` shows in
-    #: the estimate as ``Δa/(z_p·z_vel_p)·exp(−t·z_vel_i/z_vel_p)`` metres.
+    #: MPC_Z_VEL_I_ACC 1/s²; PX4 defaults), the model through which the expected estimate
+    #: of the weight step is simulated.
     z_p: float = Field(1.0, gt=0.0)
     z_vel_p: float = Field(4.0, gt=0.0)
     z_vel_i: float = Field(2.0, ge=0.0)

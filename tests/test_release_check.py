@@ -79,10 +79,19 @@ def test_unacknowledged_release_stops_the_learning_signal_at_the_ack_timeout() -
     assert sup.payload_after is PayloadAfter.RELEASE_PENDING
 
 
-@pytest.mark.parametrize("dob", ["standard", "none", "hybrid"])
-def test_heavier_payload_than_requested_is_a_mass_mismatch(dob: str) -> None:
+@pytest.mark.parametrize(
+    ("dob", "mode"),
+    [
+        ("standard", ActuationMode.THRUST),
+        ("none", ActuationMode.THRUST),
+        ("hybrid", ActuationMode.THRUST),
+        ("standard", ActuationMode.POSITION),
+        ("none", ActuationMode.POSITION),
+    ],
+)
+def test_heavier_payload_than_requested_is_a_mass_mismatch(dob: str, mode: ActuationMode) -> None:
     """The plant carries 0.145 kg, the request says 0.095 kg."""
-    kw: dict[str, object] = {"dob": dob, "plant_payload_kg": 0.145}
+    kw: dict[str, object] = {"dob": dob, "plant_payload_kg": 0.145, "mode": mode}
     if dob == "hybrid":
         kw["d_l"] = np.zeros(770)
     f = _fly(**kw)
@@ -117,6 +126,8 @@ def test_payload_that_does_not_fall_is_unconfirmed_and_stops_the_signal() -> Non
         ({"dob": "standard"}, 7),
         ({"dob": "none"}, 0),
         ({"dob": "standard", "mode": ActuationMode.POSITION}, 0),
+        ({"dob": "none", "mode": ActuationMode.POSITION}, 0),
+        ({"dob": "none", "mode": ActuationMode.POSITION, "mass_kg": 0.05}, 0),
         ({"dob": "standard", "mass_kg": 0.05}, 0),
         ({"dob": "standard", "mass_kg": 0.19}, 0),
     ],

@@ -15,11 +15,14 @@ Expected estimate for a payload of ``m`` kg on a vehicle of ``M`` kg with it (``
   (``release_check.thrust_curve_k``; linear ``k = 0`` gives ``(m/M)·u``, i.e. ``m·g`` over the
   thrust per unit command ``M·g/u``). d̂_o settles at ``Δu`` within Q's rise (≈ 0.5 s for the
   built-in 2 Hz third-order Q).
-* ``position`` mode (altitude setpoint, m): through the autopilot's altitude cascade (P on
-  position ``z_p``, PI on velocity ``z_vel_p``, ``z_vel_i``) the weight step is the
-  input-equivalent setpoint disturbance ``Δa/(z_p·(z_vel_p + z_vel_i/s))``, a jump of
-  ``Δa/(z_p·z_vel_p)`` that the autopilot's integrator then decays with the rate
-  ``z_vel_i/z_vel_p``.
+* ``position`` mode (altitude setpoint, m): the estimate depends on how the autopilot's loop
+  answers the weight step, and on how far the DOB's P̂ is from that loop. So the expected
+  estimate is simulated: a linear model of the autopilot's altitude cascade (P on position
+  ``z_p``, PI on velocity ``z_vel_p``, ``z_vel_i``; PX4's defaults) driven by the step ``Δa``,
+  observed by the law's own M and Q, with the DOB's command fed back when the DOB is on (the
+  learning signal left out). With a P̂ equal to that loop this is the input-equivalent
+  setpoint disturbance ``Δa/(z_p·(z_vel_p + z_vel_i/s))``: a jump of ``Δa/(z_p·z_vel_p)``
+  that the autopilot's integrator decays with the rate ``z_vel_i/z_vel_p``.
 
 :func:`judge_release` compares the mean of ``d̂_o − d̂_o(release)`` over the last
 ``average_s`` of the first ``delay_s`` after the command with the mean of the expected
@@ -53,8 +56,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.config import CompanionConfig, ReleaseCheckConfig
-from companion.control.design import G_M_S2
+from companion.control.design import G_M_S2, DobDesign
 from companion.control.law import ControlLaw, DropWindow
+from companion.control.lti import DiscreteTF
 from companion.wire.mission import ActuationMode
 
 __all__ = [
@@ -110,6 +114,43 @@ class ReleaseCheck:
         }
 
 
+#: Integration sub-steps of the autopilot-loop model per control sample.
+_SUBSTEPS = 10
+
+
+def _position_response(
+    accel_m_s2: float,
+    t_s: NDArray[np.float64],
+    *,
+    design: DobDesign,
+    dob_on: bool,
+    check: ReleaseCheckConfig,
+) -> NDArray[np.float64]:
+    """d̂_o at the sample times ``t_s`` (s from the release) for a weight step of
+    ``accel_m_s2`` on the autopilot-loop model (see the module docstring); deviations from the
+    hover, zero before the step."""
+    dt = design.dt_s
+    m = DiscreteTF.from_z_inverse(list(design.m.num), list(design.m.den), dt)
+    q = DiscreteTF.from_z_inverse(list(design.q.num), list(design.q.den), dt)
+    n = int(np.max(np.round(t_s / dt))) + 1 if t_s.size else 0
+    h = dt / _SUBSTEPS
+    kp, kv, ki = check.z_p, check.z_vel_p, check.z_vel_i
+    z = v = integ = u = 0.0
+    out = np.zeros(max(n, 1))
+    for k in range(n):
+        d_o = m.step(z) - q.output()
+        out[k] = d_o
+        u = -d_o if dob_on else 0.0  # the altitude setpoint deviation the law sends
+        q.update(u)
+        for _ in range(_SUBSTEPS):  # the autopilot's cascade, the setpoint held
+            ev = kp * (u - z) - v
+            integ += ki * ev * h
+            v += (kv * ev + integ + accel_m_s2) * h
+            z += v * h
+    idx = np.clip(np.round(t_s / dt).astype(int), 0, out.size - 1)
+    return np.asarray(np.where(t_s >= 0.0, out[idx], 0.0), dtype=float)
+
+
 def expected_estimate(
     mode: ActuationMode,
     mass_kg: float,
@@ -118,10 +159,13 @@ def expected_estimate(
     vehicle_mass_kg: float,
     hover_command: float,
     check: ReleaseCheckConfig,
+    design: DobDesign | None = None,
+    dob_on: bool = True,
 ) -> NDArray[np.float64]:
     """The estimate step (DOB-channel units) expected ``t_s`` seconds after the release of
     ``mass_kg`` (see the module docstring). ``hover_command``: the normalised thrust command
-    at the release (thrust mode only)."""
+    at the release (thrust mode); ``design``: the law's DOB design and ``dob_on``: the DOB
+    acts (position mode)."""
     total_kg = vehicle_mass_kg + mass_kg
     t = np.asarray(t_s, dtype=float)
     if mode == "thrust":
@@ -129,9 +173,10 @@ def expected_estimate(
         slope = (1.0 - k) + 2.0 * k * u
         value = (mass_kg / total_kg) * ((1.0 - k) * u + k * u * u) / slope
         return np.full(t.shape, value)
+    if design is None:
+        raise ValueError("the position-mode estimate needs the DOB design")
     accel = mass_kg * G_M_S2 / total_kg
-    jump = accel / (check.z_p * check.z_vel_p)
-    return np.asarray(jump * np.exp(-t * check.z_vel_i / check.z_vel_p), dtype=float)
+    return _position_response(accel, t, design=design, dob_on=dob_on, check=check)
 
 
 def judge_release(
@@ -143,9 +188,12 @@ def judge_release(
     vehicle_mass_kg: float,
     hover_command: float,
     check: ReleaseCheckConfig,
+    design: DobDesign | None = None,
+    dob_on: bool = True,
 ) -> ReleaseCheck | None:
     """The verdict from the drop window (its first sample is the last one before the release
-    at ``t0_s``), or ``None`` while it does not yet reach ``t0_s + delay_s``."""
+    at ``t0_s``), or ``None`` while it does not yet reach ``t0_s + delay_s``. ``design``,
+    ``dob_on``: see :func:`expected_estimate`."""
     t = window.t_s - t0_s
     if t.size < 2 or t[-1] < check.delay_s - 1e-6:
         return None
@@ -160,6 +208,8 @@ def judge_release(
         vehicle_mass_kg=vehicle_mass_kg,
         hover_command=hover_command,
         check=check,
+        design=design,
+        dob_on=dob_on,
     )
     measured = float(np.mean(step))
     exp_mean = float(np.mean(expected))
@@ -195,6 +245,7 @@ class ReleaseSupervisor:
         self._check_cfg = config.payload.release_check
         self._vehicle_mass_kg = config.control.vehicle_mass_kg
         self._hover_command = law.drop_command_u
+        self._dob_on = law.dob_mode != "none"  # the setting the drop began with
         #: The final ack: ``None`` not yet in; else the MAV_RESULT or ``"timeout"``.
         self.ack_result: int | str | None = None
         self.check: ReleaseCheck | None = None
@@ -236,6 +287,8 @@ class ReleaseSupervisor:
                 vehicle_mass_kg=self._vehicle_mass_kg,
                 hover_command=self._hover_command,
                 check=self._check_cfg,
+                design=self.law.design,
+                dob_on=self._dob_on,
             )
             if self.check is not None and self.check.outcome is ReleaseOutcome.UNCONFIRMED:
                 self._stop_learning(ReleaseOutcome.UNCONFIRMED.value)
