@@ -47,6 +47,24 @@ def _gcs_param_set_int(sitl: SitlHandle, name: str, value: int) -> None:
         conn.close()
 
 
+def _peak_rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024.0
+    raise AssertionError("no VmHWM")
+
+
+def _unit_memory_max_mb() -> float:
+    unit = Path(__file__).resolve().parents[1] / "systemd" / "companion.service"
+    (value,) = (
+        ln.split("=", 1)[1].strip()
+        for ln in unit.read_text().splitlines()
+        if ln.startswith("MemoryMax=")
+    )
+    assert value.endswith("M"), value
+    return float(value[:-1])
+
+
 def _predictor_available() -> bool:
     try:
         from companion.predictor.inference import Predictor
@@ -90,6 +108,11 @@ def test_refused_release_plays_no_signal_and_keeps_the_payload(tmp_path: Path) -
             assert d.status()["payload_state"] == "released"
             kinds = [e.get("kind") for e in sitl.read_events()]
             assert kinds.count("release_command") == 1
+            # The unit's MemoryMax= leaves a margin of two over the daemon's peak resident set
+            # through take-off, a hybrid drop (the learning signal computed) and a drop.
+            peak_mb = _peak_rss_mb(d.process.pid)
+            print(f"daemon peak RSS {peak_mb:.0f} MB")
+            assert peak_mb <= _unit_memory_max_mb() / 2
             assert d.sigterm() <= 5.0
         finally:
             d.close_session()
