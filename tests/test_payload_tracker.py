@@ -44,3 +44,25 @@ def test_foreign_state_with_assume_attached_is_not_attached(tmp_path: Path) -> N
     t = _tracker(tmp_path)
     t.reconcile(on_ground=True)
     assert t.record.payload is PayloadState.UNKNOWN
+
+
+def test_operator_confirmation_refused_while_a_daemon_holds_the_directory(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``companion payload attached`` while the state directory is locked (a daemon runs and
+    keeps the state in memory): refused, the file untouched; once free it records."""
+    import argparse
+
+    from companion.cli.payload import run
+    from companion.daemon.state_store import lock_state_directory
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f'[state]\ndirectory = "{tmp_path / "state"}"\n')
+    args = argparse.Namespace(action="attached", config=cfg, mass_kg=0.095)
+    with lock_state_directory(tmp_path / "state"):
+        assert run(args) == 1
+        assert "held by another companion process" in capsys.readouterr().out
+        assert not (tmp_path / "state" / "payload-state.json").exists()
+    assert run(args) == 0
+    store = StateStore(state_dir=tmp_path / "state", vehicle="drone1")
+    assert store.load().payload is PayloadState.ATTACHED
