@@ -384,12 +384,16 @@ class DropSequence:
             "release_check": None if check is None else check.outcome.value,
             "release": verdict,
         }
-        if sup.refused or (check is not None and check.outcome is ReleaseOutcome.UNCONFIRMED):
-            # Nothing (known to have) fallen: no drop window to report; d̂_l was stopped.
+        outcome = None if check is None else check.outcome
+        log.log(
+            logging.INFO if outcome is ReleaseOutcome.CONFIRMED and sup.accepted else logging.ERROR,
+            "release verdict: %s",
+            json.dumps(verdict),
+        )
+        if sup.refused or outcome is ReleaseOutcome.UNCONFIRMED:
+            # Refused, or nothing fell: no drop window to report (d̂_l was stopped); the
+            # payload state says what is known.
             refused = sup.refused
-            log.error(
-                "release %s: %s", "refused" if refused else "unconfirmed", json.dumps(verdict)
-            )
             report.update(
                 completed=False,
                 code=ReplyCode.RELEASE_REFUSED if refused else ReplyCode.RELEASE_UNCONFIRMED,
