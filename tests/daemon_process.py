@@ -125,11 +125,13 @@ class DaemonHandle:
         return self.err_path.read_text(encoding="utf-8", errors="replace")
 
 
-def _config_text(sitl: SitlHandle, tmp: Path, listen: str, mode: str, extra: str) -> str:
+def _config_text(
+    sitl: SitlHandle, tmp: Path, listen: str, mode: str, extra: str, control: str = ""
+) -> str:
     return (
         f'[vehicle]\nmavlink_url = "{sitl.mavsdk_url}"\n'
         f'[zenoh]\nconnect = ["{sitl.zenoh_endpoint}"]\nlisten = ["{listen}"]\n'
-        f'[control]\nmode = "{mode}"\n[log]\ndirectory = "{tmp / "logs"}"\n'
+        f'[control]\nmode = "{mode}"\n{control}[log]\ndirectory = "{tmp / "logs"}"\n'
         f'[state]\ndirectory = "{tmp / "state"}"\n{extra}'
     )
 
@@ -140,14 +142,16 @@ def start_daemon(
     *,
     mode: str = "thrust",
     extra: str = "",
+    control: str = "",
     env: Mapping[str, str] | None = None,
     ready_timeout_s: float = 30.0,
 ) -> DaemonHandle:
-    """Start ``python -m companion run`` and wait for its ``companion ready`` line."""
+    """Start ``python -m companion run`` and wait for its ``companion ready`` line
+    (``control``: more ``[control]`` keys, TOML lines)."""
     tmp.mkdir(parents=True, exist_ok=True)
     listen = f"tcp/127.0.0.1:{free_tcp_port()}"
     cfg = tmp / "daemon.toml"
-    cfg.write_text(_config_text(sitl, tmp, listen, mode, extra), encoding="utf-8")
+    cfg.write_text(_config_text(sitl, tmp, listen, mode, extra, control), encoding="utf-8")
     err = tmp / "daemon-stderr.log"
     penv = {**os.environ, "PYTHONPATH": str(REPO), **(env or {})}
     with err.open("a", encoding="utf-8") as err_fh:
@@ -180,10 +184,11 @@ def running_daemon(
     *,
     mode: str = "thrust",
     extra: str = "",
+    control: str = "",
     env: Mapping[str, str] | None = None,
 ) -> Iterator[DaemonHandle]:
     """:func:`start_daemon`, killed (if still running) and its zenoh session closed on exit."""
-    d = start_daemon(sitl, tmp, mode=mode, extra=extra, env=env)
+    d = start_daemon(sitl, tmp, mode=mode, extra=extra, control=control, env=env)
     try:
         yield d
     finally:

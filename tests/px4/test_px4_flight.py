@@ -30,6 +30,11 @@ PAYLOAD_KG = 0.145
 #: PX4 custom_mode of AUTO.LOITER (Hold)
 PX4_MODE_HOLD = (4 << 16) | (3 << 24)
 _HOVER = "[hover]\nsettle_s = 6.0\nsteady_s = 2.0\n"
+_STALE_HOLD = '[failsafe]\nstale_mocap_action = "hold"\n'
+#: The rig's vehicle for the release check: SIH_MASS = 1.0 kg + payload, thrust linear in
+#: the command (SIH, THR_MDL_FAC 0).
+_RIG_CONTROL = "vehicle_mass_kg = 1.0\n"
+_RIG_CHECK = "[payload.release_check]\nthrust_curve_k = 0.0\n"
 
 
 def _attach(tmp_path, mass_kg):
@@ -55,7 +60,9 @@ def test_px4_takeoff_hover_standard_drop_land(tmp_path, mode):
     _attach(tmp_path, PAYLOAD_KG)
     with (
         running_px4_sih(payload_kg=PAYLOAD_KG, events=tmp_path / "events.jsonl") as sitl,
-        running_daemon(sitl, tmp_path / "d", mode=mode, extra=_HOVER) as d,
+        running_daemon(
+            sitl, tmp_path / "d", mode=mode, extra=_HOVER + _RIG_CHECK, control=_RIG_CONTROL
+        ) as d,
     ):
         wait_px4_ready(sitl, timeout_s=60.0)
         rc, reply = d.mission("takeoff", "1.0", timeout_s=120.0)
@@ -78,6 +85,7 @@ def test_px4_takeoff_hover_standard_drop_land(tmp_path, mode):
         assert rep["code"] == "ok", rep
         assert rep["dob"] == "standard"
         assert rep["release_result"] == 0
+        assert rep["release_check"] == "release_confirmed", rep
         assert rep["n_samples"] >= 700  # 7.7 s at 100 Hz
         for key in ("l2_m", "max_dev_m", "ss_err_m"):
             assert math.isfinite(rep[key]), rep
@@ -133,7 +141,11 @@ def test_px4_mocap_dropout_failsafe_hands_back(tmp_path):
     _attach(tmp_path, PAYLOAD_KG)
     with (
         running_px4_sih(payload_kg=PAYLOAD_KG) as sitl,
-        running_daemon(sitl, tmp_path / "d", mode="thrust", extra=_HOVER) as d,
+        # hold, not the lab default land: the rig's PX4 keeps a position estimate through a
+        # 1 s dropout, and the test checks that control is handed back and kept by PX4
+        running_daemon(
+            sitl, tmp_path / "d", mode="thrust", extra=_HOVER + _STALE_HOLD
+        ) as d,
     ):
         wait_px4_ready(sitl, timeout_s=60.0)
         rc, reply = d.mission("takeoff", "1.0", timeout_s=120.0)
