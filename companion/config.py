@@ -189,7 +189,9 @@ class ReleaseCheckConfig(_Model):
     in-process built-in SITL (``fly_drop``, thrust mode, 0.095 kg requested): ratio 0.84–1.00
     over seeds 0, 3, 7 with the standard DOB, 1.03 with the DOB off; 0.145 kg on the plant:
     1.35 and 1.50; nothing on the plant: −0.04. Position mode: 0.98 (standard DOB) and
-    0.94 (DOB off), 0.145 kg on the plant 1.50 and 1.43, nothing on the plant 0.01.
+    0.94 (DOB off), 0.145 kg on the plant 1.50 and 1.43, nothing on the plant 0.01. The
+    daemon against the real-time SITL (``tests/test_daemon_sitl.py``): PX4 thrust hybrid 1.09,
+    ArduPilot thrust standard 0.99, PX4 position standard 1.03, position DOB off 1.11–1.18.
     """
 
     delay_s: float = Field(1.0, gt=0.0, le=5.0)
