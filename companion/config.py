@@ -41,6 +41,7 @@ __all__ = [
     "MocapConfig",
     "PayloadConfig",
     "PredictorConfig",
+    "ReleaseCheckConfig",
     "ReleaseConfig",
     "StateConfig",
     "VehicleConfig",
@@ -145,7 +146,8 @@ class ControlConfig(_Model):
     #: Q-filter cut-off for a position-mode P̂ identified by ``companion experiment``, hertz
     #: (the built-in position design keeps the paper's eq. (34) Q).
     position_q_cutoff_hz: float = Field(2.0, gt=0.0, le=20.0)
-    #: Vehicle mass with payload used by the built-in thrust-mode model, kg.
+    #: Mass of the vehicle without its payload, kg (the built-in SITL's ``drone_mass_kg``).
+    #: The release check (``payload.release_check``) adds the requested payload to it.
     vehicle_mass_kg: float = Field(1.35, gt=0.0)
     #: xy position hold of the thrust mode (PX4 MPC_XY_* defaults).
     xy_p: float = Field(0.95, ge=0.0)
@@ -204,15 +206,56 @@ class ReleaseConfig(_Model):
     ack_timeout_s: float = Field(3.0, gt=0.0)
 
 
+class ReleaseCheckConfig(_Model):
+    """The physics check after a release (:mod:`companion.flight.release_check`): the DOB's
+    disturbance estimate d̂_o must step by the payload's weight, in the DOB's units.
+
+    ``delay_s`` after the release command the estimate is judged on its mean over the last
+    ``average_s``; ``ratio`` = that mean over the expected one for the requested mass.
+    ``ratio < min_ratio`` → ``release_unconfirmed`` (nothing fell); ``|ratio − 1| >
+    mass_tolerance`` → ``mass_mismatch``; else ``release_confirmed``. Measured on the
+    in-process built-in SITL (``fly_drop``, thrust mode, 0.095 kg requested): ratio 0.84–1.00
+    over seeds 0, 3, 7 with the standard DOB, 1.03 with the DOB off; 0.145 kg on the plant:
+    1.35 and 1.50; nothing on the plant: −0.04. Position mode: 0.98 (standard DOB) and
+    0.94 (DOB off), 0.145 kg on the plant 1.50 and 1.43, nothing on the plant 0.01. The
+    daemon against the real-time SITL (``tests/test_daemon_sitl.py``): PX4 thrust hybrid 1.09,
+    ArduPilot thrust standard 0.99, PX4 position standard 1.03, position DOB off 1.11–1.18.
+    """
+
+    delay_s: float = Field(1.0, gt=0.0, le=5.0)
+    average_s: float = Field(0.4, gt=0.0, le=5.0)
+    min_ratio: float = Field(0.4, gt=0.0, lt=1.0)
+    mass_tolerance: float = Field(0.25, gt=0.0, le=1.0)
+    #: Thrust mode: the thrust curve the daemon's command sees, ``f(u) = (1 − k)·u + k·u²``
+    #: (PX4's THR_MDL_FAC form). 0.3: the built-in SITL's plant (its PX4 keeps THR_MDL_FAC
+    #: = 0, as PX4's default does, so the motors' curve reaches the command); set 0 when
+    #: THR_MDL_FAC linearises the motors.
+    thrust_curve_k: float = Field(0.3, ge=0.0, le=1.0)
+    #: Position mode: the autopilot's altitude loop (PX4 MPC_Z_P 1/s, MPC_Z_VEL_P_ACC 1/s,
+    #: MPC_Z_VEL_I_ACC 1/s²; PX4 defaults), the model through which the expected estimate
+    #: of the weight step is simulated.
+    z_p: float = Field(1.0, gt=0.0)
+    z_vel_p: float = Field(4.0, gt=0.0)
+    z_vel_i: float = Field(2.0, ge=0.0)
+
+    @model_validator(mode="after")
+    def _window(self) -> ReleaseCheckConfig:
+        if self.average_s > self.delay_s:
+            raise ValueError("release_check.average_s must not exceed delay_s")
+        return self
+
+
 class PayloadConfig(_Model):
     capacity_kg: float = Field(0.19, gt=0.0)
     release: ReleaseConfig = ReleaseConfig()
+    release_check: ReleaseCheckConfig = ReleaseCheckConfig()
     #: Drop window recorded from the release command (paper: 7.7 s).
     window_s: float = Field(7.7, gt=1.0)
-    #: On start with no usable persisted payload state (fresh state directory, corrupt file),
-    #: a vehicle that is disarmed on the ground counts as loaded: the operator put a payload
-    #: on before starting the daemon. For the SITL and demos; off in production, where the
-    #: operator confirms with ``python -m mission payload-attached``. Never overrides a
+    #: On the first start on a fresh state directory (no state file ever written), a
+    #: vehicle that is disarmed on the ground counts as loaded: the operator put a payload on
+    #: before starting the daemon. For the SITL and demos; off in production, where the
+    #: operator confirms with ``companion payload attached`` (daemon stopped). Never applies
+    #: to a corrupt, unreadable or foreign state file (it may hide a release), nor overrides a
     #: persisted ``released`` / ``release_pending`` state, nor a vehicle in the air.
     assume_attached_on_start: bool = False
 
@@ -221,7 +264,13 @@ class FailsafeConfig(_Model):
     """Stale mocap and lost-link behaviour."""
 
     stale_mocap_timeout_s: float = Field(0.2, gt=0.0)
-    stale_mocap_action: Literal["hold", "land"] = "hold"
+    #: What the autopilot is told when mocap goes stale. ``land`` (default): in a mocap lab
+    #: the mocap *is* the position source, so once it is stale PX4 without GPS and without
+    #: vision has no position estimate and cannot hold a position — it would fall back to a
+    #: descent (land) itself. ``land`` descends where the vehicle is (attitude and the
+    #: barometer/range sensor suffice). ``hold`` only where the autopilot has another
+    #: position source (GPS outdoors, optical flow), or in the SITL.
+    stale_mocap_action: Literal["hold", "land"] = "land"
     #: Without a HEARTBEAT for this long the link counts as lost (MAVSDK uses 3 s).
     link_lost_timeout_s: float = Field(3.0, gt=0.0)
     reconnect_initial_s: float = Field(0.5, gt=0.0)
@@ -243,6 +292,16 @@ class LogConfig(_Model):
     directory: Path | None = None
     #: Rotate to a new file after this many megabytes.
     rotate_mb: float = Field(256.0, gt=0.0)
+    #: Retention, applied when the daemon opens its log (:mod:`companion.flightlog.files`):
+    #: logs older than ``max_age_days`` are deleted, then the oldest until all take at most
+    #: ``max_total_mb``; the current log is never deleted. A daemon log grows by about
+    #: 1.3 MB per minute of flight (21 kB/s measured on an in-process drop flight), so the
+    #: default 4000 MB keeps some 50 hours of flight on a 16–32 GB SD card.
+    max_total_mb: float = Field(4000.0, gt=0.0)
+    max_age_days: float = Field(90.0, gt=0.0)
+    #: ``takeoff`` and ``drop`` are refused ``disk_full`` when the log or the state
+    #: directory has less than this free (megabytes; ~4 h of logging at the rate above).
+    min_free_mb: float = Field(300.0, ge=0.0)
 
 
 class StateConfig(_Model):
