@@ -1,7 +1,8 @@
 """The daemon's configuration: pydantic models loaded from TOML.
 
-Every field has a default, and the defaults fly the built-in SITL on loopback, so
-``companion run`` with no file at all works against ``python -m sitl``. Unknown keys are
+Every field has a default, and the defaults fly the built-in SITL on loopback, except that the
+mission API requires a token (``auth.required``): ``companion run`` needs ``auth.token_file``
+or an explicit ``[auth] required = false`` to start. Unknown keys are
 errors (``extra="forbid"``) so that a typo in a config file never silently falls back to a
 default.
 
@@ -30,6 +31,7 @@ if TYPE_CHECKING:
     from companion.control.law import LawConfig
 
 __all__ = [
+    "ApiConfig",
     "AuthConfig",
     "CompanionConfig",
     "ControlConfig",
@@ -49,7 +51,6 @@ __all__ = [
     "default_state_directory",
     "load_config",
 ]
-
 
 
 class _Model(BaseModel):
@@ -227,8 +228,9 @@ class StateConfig(_Model):
 class DebugConfig(_Model):
     """Test hooks; all off by default and never needed in flight."""
 
-    #: Serve ``companion/<vehicle>/debug_stall`` (``{"duration_s": S}``), which blocks the
-    #: control loop for S seconds so the watchdog stall can be tested.
+    #: Serve ``companion/<vehicle>/debug_stall`` (``{"v": 1, "cmd": "debug_stall",
+    #: "duration_s": S}``, signed like every command when the daemon has a token), which
+    #: blocks the control loop for S seconds so the watchdog stall can be tested.
     allow_stall: bool = False
 
 
@@ -244,9 +246,36 @@ class PredictorConfig(_Model):
 
 
 class AuthConfig(_Model):
-    #: Per-vehicle token file (mode 0600, service user). ``None`` = no token check
-    #: (loopback development only).
+    """Request signing of the mission API (``companion.daemon.auth``)."""
+
+    #: Refuse to start without a token. ``false`` runs the mission API unauthenticated
+    #: (loopback development, the SITL) and logs a warning every
+    #: ``unauthenticated_warning_period_s``.
+    required: bool = True
+    #: Per-vehicle token file (mode 0600, owned by the service user). ``None``:
+    #: ``$CONFIGURATION_DIRECTORY/mission.token`` under systemd (``/etc/companion``), else
+    #: none. With a token every command is signed, ``status`` and ``debug_stall`` included.
     token_file: Path | None = None
+    #: Largest accepted difference between a request's ``auth.ts`` and the daemon's reference
+    #: clock (monotonic-anchored, never going back; ``companion.daemon.replay``), seconds.
+    max_skew_s: float = Field(5.0, gt=0.0, le=300.0)
+    #: Cap on remembered nonces (persisted in the state directory); beyond it new signed
+    #: requests are refused ``replayed`` until old ones expire.
+    max_nonces: int = Field(4096, ge=16, le=1_000_000)
+    #: Period of the "mission API unauthenticated" warning when ``required = false``, s.
+    unauthenticated_warning_period_s: float = Field(60.0, gt=0.0)
+
+
+class ApiConfig(_Model):
+    """Admission limits of the mission API (``companion.daemon.mission_api``)."""
+
+    #: Requests admitted and not yet answered (parsing, running commands); beyond it a new
+    #: request is answered ``busy`` at once.
+    max_in_flight: int = Field(16, ge=1, le=1024)
+    #: Token-bucket rate limit per command key (``companion/<vehicle>/<cmd>``): sustained
+    #: requests per second and burst size; beyond it ``rate_limited`` is answered at once.
+    rate_per_key_hz: float = Field(20.0, gt=0.0)
+    burst_per_key: int = Field(20, ge=1)
 
 
 class CompanionConfig(_Model):
@@ -262,6 +291,7 @@ class CompanionConfig(_Model):
     failsafe: FailsafeConfig = FailsafeConfig()
     log: LogConfig = LogConfig()
     auth: AuthConfig = AuthConfig()
+    api: ApiConfig = ApiConfig()
     state: StateConfig = StateConfig()
     predictor: PredictorConfig = PredictorConfig()
     debug: DebugConfig = DebugConfig()

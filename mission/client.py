@@ -13,6 +13,15 @@ string ``"NaN"``, since JSON has no NaN) reaches the daemon and is refused there
 With ``token`` (the vehicle's secret, bytes; see :func:`read_token_file`), the request is
 signed by ``companion.wire.signing.sign_request(body, token, vehicle=vehicle)`` before it is
 sent (HMAC-SHA256 over canonical JSON with a timestamp and a nonce, the vehicle name bound in).
+A daemon with a token requires that for every command, ``status`` included.
+
+Replies are bound to the request: one whose ``request_id`` is not this request's is ignored
+(another querier's, or a stray), and with a token a reply counts only if its MAC
+(``companion.wire.signing.verify_reply``) is bound to this request's MAC — except a refusal
+the daemon gives before it can verify a request (:data:`UNSIGNED_REFUSALS`: rate limited,
+busy, oversized, malformed, unauthenticated, bad token), which carries no MAC and is
+returned as the refusal it is. Anything else unsigned (an acceptance, a vehicle state)
+raises :class:`MissionError` ``unverified_reply``.
 """
 
 from __future__ import annotations
@@ -23,6 +32,7 @@ import math
 import os
 import time
 import uuid
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -32,6 +42,7 @@ from pydantic import ValidationError
 from companion.errors import CompanionError
 from companion.wire.mission import (
     API_VERSION,
+    MAX_REQUEST_BYTES,
     DobSetting,
     DropReport,
     Reply,
@@ -44,6 +55,7 @@ __all__ = [
     "DEFAULT_CONNECT",
     "DEFAULT_TIMEOUT_S",
     "DEFAULT_VEHICLE",
+    "UNSIGNED_REFUSALS",
     "MissionError",
     "MissionTimeoutError",
     "MissionUnreachableError",
@@ -68,6 +80,18 @@ DEFAULT_VEHICLE = "drone1"
 DEFAULT_TIMEOUT_S = 30.0
 
 _R = TypeVar("_R", bound=Reply)
+
+#: Refusals a daemon with a token sends without a MAC (it cannot verify the request first).
+UNSIGNED_REFUSALS: frozenset[str] = frozenset(
+    {
+        ReplyCode.RATE_LIMITED,
+        ReplyCode.BUSY,
+        ReplyCode.OVERSIZED,
+        ReplyCode.MALFORMED,
+        ReplyCode.UNAUTHENTICATED,
+        ReplyCode.BAD_TOKEN,
+    }
+)
 
 
 class MissionError(CompanionError):
@@ -134,13 +158,40 @@ def _sign(body: dict[str, Any], token: bytes, vehicle: str) -> dict[str, Any]:
         raise MissionError(ReplyCode.INTERNAL, f"request cannot be signed: {exc}") from exc
 
 
-def _query_blocking(key: str, payload: bytes, connect: str, timeout_s: float) -> dict[str, Any]:
+@dataclass(frozen=True)
+class _Binding:
+    """What a reply must match: the request's id, and with a token its MAC."""
+
+    request_id: str
+    token: bytes | None = None
+    request_mac: str | None = None
+
+    def accepts(self, data: dict[str, Any]) -> bool | None:
+        """``True``: the reply to this request; ``None``: an unsigned refusal of it (when
+        signed); ``False``: not this request's reply."""
+        if data.get("request_id") != self.request_id:
+            return False
+        if self.token is None or self.request_mac is None:
+            return True
+        from companion.wire.signing import verify_reply
+
+        if verify_reply(data, self.token, self.request_mac):
+            return True
+        unsigned_refusal = not data.get("accepted") and data.get("code") in UNSIGNED_REFUSALS
+        return None if unsigned_refusal and "auth" not in data else False
+
+
+def _query_blocking(
+    key: str, payload: bytes, connect: str, timeout_s: float, binding: _Binding
+) -> dict[str, Any]:
     try:
         session = open_session(connect=[connect], mode="client")
     except zenoh.ZError as exc:
         raise MissionUnreachableError(
             ReplyCode.UNREACHABLE, f"no daemon at {connect}: {exc}"
         ) from exc
+    unsigned: dict[str, Any] | None = None
+    ignored: list[str] = []
     try:
         t0_s = time.monotonic()
         replies = session.get(
@@ -152,14 +203,28 @@ def _query_blocking(key: str, payload: bytes, connect: str, timeout_s: float) ->
                 continue  # an error reply (e.g. zenoh's timeout); keep waiting for a sample
             try:
                 data = json.loads(sample.payload.to_bytes())
-            except ValueError as exc:
-                raise MissionError(ReplyCode.MALFORMED, f"reply is not JSON: {exc}") from exc
+            except (ValueError, RecursionError):
+                ignored.append("not JSON")
+                continue
             if not isinstance(data, dict):
-                raise MissionError(ReplyCode.MALFORMED, "reply is not a JSON object")
-            return data
+                ignored.append("not a JSON object")
+                continue
+            match = binding.accepts(data)
+            if match is True:
+                return data
+            if match is None:
+                unsigned = unsigned or data
+            else:
+                ignored.append(f"not bound to this request (code {str(data.get('code'))[:32]!r})")
         elapsed_s = time.monotonic() - t0_s
     finally:
         session.close()  # type: ignore[no-untyped-call]  # zenoh stub
+    if unsigned is not None:
+        return unsigned
+    if ignored:
+        raise MissionError(
+            ReplyCode.UNVERIFIED_REPLY, f"no reply on {key} bound to this request: {ignored[0]}"
+        )
     if elapsed_s >= 0.9 * timeout_s:
         raise MissionTimeoutError(ReplyCode.TIMEOUT, f"no reply on {key} within {timeout_s:g} s")
     raise MissionUnreachableError(ReplyCode.UNREACHABLE, f"no queryable answered on {key}")
@@ -181,6 +246,7 @@ async def request(
     :param timeout_s: reply timeout, s, > 0.
     :raises MissionTimeoutError: no reply in ``timeout_s``.
     :raises MissionUnreachableError: no daemon or no queryable.
+    :raises MissionError: ``unverified_reply`` (module docstring), ``oversized``.
     """
     if not timeout_s > 0:
         raise ValueError(f"timeout_s must be > 0 s, got {timeout_s}")
@@ -191,11 +257,17 @@ async def request(
         **_json_compatible(args),
         "request_id": uuid.uuid4().hex,
     }
+    binding = _Binding(body["request_id"])
     if token is not None:
         body = _sign(body, token, vehicle)
+        binding = _Binding(body["request_id"], token, body["auth"]["mac"])
     payload = json.dumps(body).encode()
+    if len(payload) > MAX_REQUEST_BYTES:
+        raise MissionError(
+            ReplyCode.OVERSIZED, f"request of {len(payload)} B exceeds {MAX_REQUEST_BYTES} B"
+        )
     key = f"companion/{vehicle}/{cmd}"
-    return await asyncio.to_thread(_query_blocking, key, payload, connect, timeout_s)
+    return await asyncio.to_thread(_query_blocking, key, payload, connect, timeout_s, binding)
 
 
 async def _typed(cmd: str, model: type[_R], args: dict[str, Any], common: dict[str, Any]) -> _R:

@@ -23,7 +23,9 @@ from companion.daemon.auth import (
     REFUSAL_REPLAYED,
     REFUSAL_UNAUTHENTICATED,
     RequestAuthenticator,
+    authenticator_from_config,
 )
+from companion.daemon.replay import AnchoredClock, ReplayCache
 from companion.wire.session import session_config
 from companion.wire.signing import (
     Secret,
@@ -305,7 +307,7 @@ def test_authenticator_remembers_nonce_while_timestamp_is_valid() -> None:
 def test_authenticator_nonce_cache_is_bounded() -> None:
     """At max_nonces the authenticator refuses new requests instead of forgetting live nonces."""
     clock = FakeClock()
-    check = RequestAuthenticator(TOKEN, max_nonces=8, clock=clock)
+    check = RequestAuthenticator(TOKEN, replay=ReplayCache(None, max_nonces=8), clock=clock)
     for _ in range(8):
         assert check(sign_request(BODY, TOKEN, now_s=clock.t_s)) is None
     assert check(sign_request(BODY, TOKEN, now_s=clock.t_s)) == REFUSAL_REPLAYED
@@ -317,7 +319,7 @@ def test_authenticator_nonce_cache_is_bounded() -> None:
 
 def test_authenticator_bad_macs_do_not_fill_cache() -> None:
     """Requests without the token never reach the nonce cache."""
-    check = RequestAuthenticator(TOKEN, max_nonces=4, clock=FakeClock())
+    check = RequestAuthenticator(TOKEN, replay=ReplayCache(None, max_nonces=4), clock=FakeClock())
     for _ in range(50):
         assert check(sign_request(BODY, OTHER_TOKEN, now_s=NOW_S)) == REFUSAL_BAD_TOKEN
     assert check.remembered_nonces == 0
@@ -362,9 +364,9 @@ def test_authenticator_parameter_validation() -> None:
     with pytest.raises(ValueError):
         RequestAuthenticator(TOKEN, max_skew_s=0.0)
     with pytest.raises(ValueError):
-        RequestAuthenticator(TOKEN, max_skew_s=5.0, replay_window_s=6.0)
+        RequestAuthenticator(TOKEN, max_skew_s=301.0)
     with pytest.raises(ValueError):
-        RequestAuthenticator(TOKEN, max_nonces=0)
+        ReplayCache(None, max_nonces=0)
 
 
 def test_token_never_in_repr_or_logs(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
@@ -373,15 +375,15 @@ def test_token_never_in_repr_or_logs(tmp_path: Path, caplog: pytest.LogCaptureFi
     token = load_token(_token_file(tmp_path))
     check = RequestAuthenticator(token, vehicle="drone1", clock=FakeClock())
     signed = sign_request(BODY, token, vehicle="drone1", now_s=NOW_S)
-    outcomes = [
-        check(signed),
-        check(signed),
-        check(dict(BODY)),
-        check(sign_request(BODY, OTHER_TOKEN, vehicle="drone1", now_s=NOW_S)),
-        check(sign_request(BODY, token, vehicle="drone1", now_s=NOW_S - 100.0)),
-        check({**signed, "mass_kg": float("nan")}),
+    results = [
+        check.check(signed),
+        check.check(signed),
+        check.check(dict(BODY)),
+        check.check(sign_request(BODY, OTHER_TOKEN, vehicle="drone1", now_s=NOW_S)),
+        check.check(sign_request(BODY, token, vehicle="drone1", now_s=NOW_S - 100.0)),
+        check.check({**signed, "mass_kg": float("nan")}),
     ]
-    assert outcomes == [
+    assert [r.code for r in results] == [
         None,
         REFUSAL_REPLAYED,
         REFUSAL_UNAUTHENTICATED,
@@ -389,11 +391,131 @@ def test_token_never_in_repr_or_logs(tmp_path: Path, caplog: pytest.LogCaptureFi
         REFUSAL_REPLAYED,
         REFUSAL_MALFORMED,
     ]
-    assert len([r for r in caplog.records if r.levelno >= logging.WARNING]) == 5
     logging.getLogger("test").info("authenticator is %r", check)
-    text = caplog.text + repr(check) + str(check)
+    text = caplog.text + repr(check) + str(check) + " ".join(r.why for r in results)
     for needle in (TOKEN.decode(), TOKEN.hex(), repr(TOKEN)):
         assert needle not in text
+
+
+# --- persisted replay cache, reference clock, reply MACs, start-up config ---------------
+
+
+def test_replay_cache_survives_restart(tmp_path: Path) -> None:
+    """A nonce accepted before a restart is refused after it (same state file), while its
+    timestamp is still inside the skew window; a fresh request passes."""
+    path = tmp_path / "replay-drone1.json"
+    clock = FakeClock()
+    first = RequestAuthenticator(TOKEN, replay=ReplayCache(path), clock=clock)
+    signed = sign_request(BODY, TOKEN, now_s=NOW_S + 3.0)  # stamped ahead, as in the finding
+    assert first(signed) is None
+    clock.t_s = NOW_S + 1.0  # restarted one second later
+    second = RequestAuthenticator(TOKEN, replay=ReplayCache(path), clock=clock)
+    result = second.check(signed)
+    assert (result.code, result.why) == (REFUSAL_REPLAYED, "nonce already seen")
+    assert second(sign_request(BODY, TOKEN, now_s=clock.t_s)) is None
+    memory_only = RequestAuthenticator(TOKEN, replay=ReplayCache(None), clock=clock)
+    assert memory_only(signed) is None  # what a cache in memory would have accepted
+
+
+def test_replay_cache_floor_holds_back_a_restored_clock(tmp_path: Path) -> None:
+    """After a restart with the wall clock restored 60 s into the past, the reference clock
+    starts at the file's newest time: a request forgotten by the cache before the restart
+    is still refused by the skew check."""
+    path = tmp_path / "replay.json"
+    clock = FakeClock()
+    check = RequestAuthenticator(TOKEN, replay=ReplayCache(path), clock=clock)
+    old = sign_request(BODY, TOKEN, now_s=NOW_S)
+    assert check(old) is None
+    clock.t_s = NOW_S + 100.0
+    assert check(sign_request(BODY, TOKEN, now_s=clock.t_s)) is None  # forgets `old`
+    cache = ReplayCache(path)
+    assert cache.floor_s == NOW_S + 100.0
+    restored = AnchoredClock(floor_s=cache.floor_s, wall=lambda: NOW_S - 60.0)
+    after = RequestAuthenticator(TOKEN, replay=cache, clock=restored.now_s)
+    assert after.check(old).code == REFUSAL_REPLAYED
+    assert "timestamp" in after.check(old).why
+
+
+def test_replay_cache_unreadable_file_starts_empty(tmp_path: Path) -> None:
+    """A corrupt cache file is reported and replaced, never a crash."""
+    path = tmp_path / "replay.json"
+    path.write_bytes(b"[" * 5000)
+    cache = ReplayCache(path)
+    assert len(cache) == 0
+    assert cache.check_and_add("n" * 16, NOW_S, NOW_S, 5.0)
+    assert json.loads(path.read_bytes())["nonces"] == {"n" * 16: NOW_S}
+
+
+def test_anchored_clock_ignores_steps_back_follows_steps_forward() -> None:
+    """The reference advances with the monotonic clock: a wall-clock step back (NTP) does not
+    move it back; a step forward (the clock set after boot) is followed."""
+    wall, mono = [NOW_S], [10.0]
+    clock = AnchoredClock(wall=lambda: wall[0], monotonic=lambda: mono[0])
+    mono[0], wall[0] = 12.0, NOW_S - 30.0  # 2 s later, the wall clock stepped back 30 s
+    assert clock.now_s() == NOW_S + 2.0
+    mono[0], wall[0] = 13.0, NOW_S + 500.0  # stepped forward
+    assert clock.now_s() == NOW_S + 500.0
+    mono[0] = 14.0
+    assert clock.now_s() == NOW_S + 501.0
+    assert AnchoredClock(floor_s=NOW_S + 9.0, wall=lambda: NOW_S).now_s() >= NOW_S + 9.0
+
+
+def test_authenticator_skew_judged_on_reference_not_wall_clock() -> None:
+    """A request captured and replayed after the Pi's wall clock was stepped back stays
+    refused: the default reference is monotonic-anchored."""
+    check = RequestAuthenticator(TOKEN, max_skew_s=2.0)
+    stale = sign_request(BODY, TOKEN, now_s=time.time() - 30.0)
+    assert check.check(stale).code == REFUSAL_REPLAYED
+
+
+def test_reply_mac_binds_reply_to_request() -> None:
+    """A reply MAC verifies only with the request it answers and the right token; a changed
+    field breaks it; a request MAC never verifies as a reply MAC (domain prefix)."""
+    from companion.wire.signing import sign_reply, verify_reply
+
+    req = sign_request(BODY, TOKEN, now_s=NOW_S)
+    other = sign_request(BODY, TOKEN, now_s=NOW_S)
+    reply = sign_reply({"v": 1, "accepted": True, "code": "ok", "l2_m": 0.25}, TOKEN,
+                       req["auth"]["mac"])  # fmt: skip
+    assert verify_reply(json.loads(json.dumps(reply)), TOKEN, req["auth"]["mac"])
+    assert not verify_reply(reply, TOKEN, other["auth"]["mac"])
+    assert not verify_reply(reply, OTHER_TOKEN, req["auth"]["mac"])
+    assert not verify_reply({**reply, "accepted": False}, TOKEN, req["auth"]["mac"])
+    assert not verify_reply({"v": 1, "accepted": True}, TOKEN, req["auth"]["mac"])
+    as_reply = {**{k: v for k, v in req.items() if k != "auth"}, "auth": req["auth"]}
+    assert not verify_reply(as_reply, TOKEN, req["auth"]["mac"])
+
+
+def test_authenticator_from_config_requires_a_token(tmp_path: Path) -> None:
+    """auth.required (the default) without a token file is a start-up error; an explicit
+    required = false runs without; under systemd the token defaults to
+    $CONFIGURATION_DIRECTORY/mission.token; a configured but missing file is an error."""
+    from companion.config import AuthConfig
+    from companion.errors import ConfigError
+    from companion.wire.signing import TokenFileError
+
+    state = tmp_path / "state"
+    with pytest.raises(ConfigError, match="auth.required"):
+        authenticator_from_config(AuthConfig(), vehicle="drone1", state_dir=state)
+    off = AuthConfig(required=False)
+    assert authenticator_from_config(off, vehicle="drone1", state_dir=state) is None
+    with pytest.raises(TokenFileError, match="does not exist"):
+        authenticator_from_config(
+            AuthConfig(token_file=tmp_path / "missing"), vehicle="drone1", state_dir=state
+        )
+    conf = tmp_path / "etc"
+    conf.mkdir()
+    token = _token_file(conf)
+    token.rename(conf / "mission.token")
+    mp = pytest.MonkeyPatch()
+    try:
+        mp.setenv("CONFIGURATION_DIRECTORY", str(conf))
+        check = authenticator_from_config(AuthConfig(), vehicle="drone1", state_dir=state)
+    finally:
+        mp.undo()
+    assert check is not None
+    assert check(sign_request(BODY, TOKEN, vehicle="drone1")) is None
+    assert (state / "replay-drone1.json").exists()
 
 
 # --- the documented zenoh TLS + access-control config -----------------------------------

@@ -311,7 +311,8 @@ def _authenticator() -> Callable[[dict[str, Any]], str | None]:
 
 
 async def test_mission_api_auth_refuses_and_accepts() -> None:
-    """No token and a wrong token are refused before the handler; a valid one passes."""
+    """No token and a wrong token are refused before the handler, ``status`` included; a
+    valid one passes."""
     async for d in _serve(FakeHandler(), authenticator=_authenticator()):
         r = await mission.drop(0.095, connect=d.connect)
         assert r.code == ReplyCode.UNAUTHENTICATED
@@ -319,7 +320,10 @@ async def test_mission_api_auth_refuses_and_accepts() -> None:
         assert r.code == ReplyCode.BAD_TOKEN
         assert d.handler.calls == []
         assert not d.handler.released
-        assert (await mission.status(connect=d.connect)).ok  # status is not authenticated
+        status = await mission.status(connect=d.connect)  # status is authenticated too
+        assert (status.accepted, status.code) == (False, ReplyCode.UNAUTHENTICATED)
+        assert status.armed is None  # no vehicle state to an unauthenticated querier
+        assert (await mission.status(connect=d.connect, token=_TOKEN)).ok
         bad = await mission.drop(math.nan, connect=d.connect, token=_TOKEN)
         assert bad.code == ReplyCode.INVALID_MASS  # authenticated, then refused on the mass
         ok = await mission.drop(0.095, connect=d.connect, token=_TOKEN)

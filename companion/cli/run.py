@@ -1,7 +1,10 @@
 """``companion run [--config FILE]``: the daemon until SIGTERM/SIGINT.
 
 On SIGTERM control goes back to the autopilot (offboard stop → hold), the flight log is
-finished and the process exits, within 2 s. Under systemd (``Type=notify``) it sends
+finished and the process exits, within 2 s. If a part of the daemon fails while it runs (the
+control supervisor or the mission API ends), control is handed back the same way and the
+exit status is 1 (``Restart=on-failure`` restarts it); a configuration error (a missing
+token file included) exits 2. Under systemd (``Type=notify``) it sends
 ``READY=1`` once the control loop runs and ``STOPPING=1`` when SIGTERM arrives; the watchdog
 is fed by the control loop (``companion.daemon.watchdog``).
 """
@@ -43,7 +46,7 @@ def learning_source(cfg: CompanionConfig) -> LearningSignalSource | None:
 
 
 async def main_async(cfg: CompanionConfig, stop: asyncio.Event | None = None) -> None:
-    from companion.daemon.service import CompanionService
+    from companion.daemon.service import CompanionService, ServiceFailedError
 
     stop = stop or asyncio.Event()
     loop = asyncio.get_running_loop()
@@ -55,15 +58,24 @@ async def main_async(cfg: CompanionConfig, stop: asyncio.Event | None = None) ->
         # systemd arms the watchdog at READY=1: only once the control loop feeds it.
         svc.notifier.ready(status=f"controlling {cfg.vehicle.name} ({cfg.control.mode})")
         print("companion ready", flush=True)
-        await stop.wait()
+        try:
+            await svc.run_until(stop)
+        except ServiceFailedError:
+            svc.notifier.stopping(status="a part failed: handing control back to the autopilot")
+            raise
         svc.notifier.stopping(status="handing control back to the autopilot")
         log.info("stopping: handing control back to the autopilot")
 
 
 def run(args: argparse.Namespace) -> int:
+    from companion.daemon.service import ServiceFailedError
+
     try:
         cfg = load_config(args.config)
         asyncio.run(main_async(cfg))
+    except ServiceFailedError as exc:
+        log.error("exiting after a failure: %s", exc)
+        return 1
     except CompanionError as exc:
         log.error("%s", exc)
         return 2

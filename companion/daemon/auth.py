@@ -5,7 +5,10 @@ The signature scheme (canonical JSON, HMAC-SHA256, the token file) is
 with :class:`RequestAuthenticator`; its refusal codes are ``unauthenticated`` (no or malformed
 ``auth`` block), ``bad_token`` (MAC mismatch: wrong token, tampered body, or signed for another
 vehicle), ``replayed`` (a nonce already seen, or ``ts`` further than ``max_skew_s`` from the
-daemon's clock) and ``malformed`` (a body that has no canonical JSON form). A checker built
+daemon's reference clock, :class:`companion.daemon.replay.AnchoredClock`) and ``malformed`` (a body
+that has no canonical JSON form). Accepted nonces are kept in a
+:class:`companion.daemon.replay.ReplayCache`, persisted in the state directory by the daemon
+(:func:`authenticator_from_config`). A checker built
 with ``vehicle="drone1"`` requires the body's ``vehicle`` to be ``"drone1"``, so a request
 signed for one vehicle cannot be replayed at another even if both shared a token.
 
@@ -29,12 +32,14 @@ from __future__ import annotations
 import hmac
 import logging
 import math
-import threading
-import time
-from collections import OrderedDict
+import os
 from collections.abc import Callable, Mapping
-from typing import Any, Final
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Final
 
+from companion.daemon.replay import AnchoredClock, ReplayCache, ReplayCacheFullError
+from companion.errors import ConfigError
 from companion.wire.mission import ReplyCode
 from companion.wire.signing import (
     AUTH_FIELD,
@@ -43,15 +48,23 @@ from companion.wire.signing import (
     NONCE_MIN_CHARS,
     Secret,
     key_bytes,
+    load_secret,
     request_mac,
+    sign_reply,
 )
+
+if TYPE_CHECKING:
+    from companion.config import AuthConfig
 
 __all__ = [
     "REFUSAL_BAD_TOKEN",
     "REFUSAL_MALFORMED",
     "REFUSAL_REPLAYED",
     "REFUSAL_UNAUTHENTICATED",
+    "AuthResult",
     "RequestAuthenticator",
+    "authenticator_from_config",
+    "token_path",
 ]
 
 logger = logging.getLogger(__name__)
@@ -62,22 +75,32 @@ REFUSAL_REPLAYED: Final = ReplyCode.REPLAYED
 REFUSAL_MALFORMED: Final = ReplyCode.MALFORMED
 
 
+@dataclass(frozen=True, slots=True)
+class AuthResult:
+    """The outcome of a check: ``code`` ``None`` when authentic and fresh; ``why`` a short
+    reason (no secret, no body content); ``request_mac`` the request's MAC when it verified
+    (also for a replay: the reply is then still bound to the request)."""
+
+    code: ReplyCode | None
+    why: str
+    request_mac: str | None = None
+
+
 class RequestAuthenticator:
     """Checks a request's ``auth`` block; ``authenticator(body)`` returns a refusal code or
-    ``None`` when the request is authentic and fresh.
+    ``None`` when the request is authentic and fresh (:meth:`check` also says why).
 
     token: the vehicle's token. max_skew_s: in (0, 300], s — largest accepted difference
-    between the request's ``ts`` and ``clock()``. replay_window_s: s, how long an accepted
-    nonce is remembered; at least ``2 * max_skew_s`` (the default), so a nonce is remembered
-    for as long as its ``ts`` could still pass the skew check. max_nonces: cap on remembered
-    nonces; when it is reached, new requests are refused (``"replayed"``) rather than an
-    unexpired nonce forgotten. vehicle: this vehicle's name; when given, a body whose signed
-    ``"vehicle"`` field is missing or differs is refused (``"bad_token"``). clock: Unix time,
-    s.
+    between the request's ``ts`` and ``clock()``. replay: the nonce cache (default: in
+    memory, ``max_nonces`` 4096); when it is full, new requests are refused (``"replayed"``)
+    rather than an unexpired nonce forgotten. vehicle: this vehicle's name; when given, a body
+    whose signed ``"vehicle"`` field is missing or differs is refused (``"bad_token"``).
+    clock: the reference time, Unix s (default: an :class:`AnchoredClock` that starts no
+    earlier than the cache's floor).
 
     Order of checks: well-formed ``auth`` → MAC (constant-time compare) → ``ts`` skew →
     nonce. Only requests with a valid MAC reach the nonce cache, so someone without the token
-    cannot fill it. Thread-safe: zenoh calls queryable callbacks on its own threads.
+    cannot fill it. Thread-safe.
     """
 
     def __init__(
@@ -85,88 +108,113 @@ class RequestAuthenticator:
         token: bytes | Secret,
         *,
         max_skew_s: float = 5.0,
-        replay_window_s: float | None = None,
-        max_nonces: int = 4096,
+        replay: ReplayCache | None = None,
         vehicle: str | None = None,
-        clock: Callable[[], float] = time.time,
+        clock: Callable[[], float] | None = None,
     ) -> None:
         self._key = Secret(key_bytes(token))
         if not 0.0 < max_skew_s <= 300.0:
             raise ValueError("max_skew_s must be in (0, 300] s")
-        window_s = 2.0 * max_skew_s if replay_window_s is None else replay_window_s
-        if window_s < 2.0 * max_skew_s:
-            raise ValueError("replay_window_s must be at least 2 * max_skew_s")
-        if max_nonces < 1:
-            raise ValueError("max_nonces must be at least 1")
         self._max_skew_s = float(max_skew_s)
-        self._window_s = float(window_s)
-        self._max_nonces = max_nonces
+        self._replay = replay if replay is not None else ReplayCache(None)
         self._vehicle = vehicle
-        self._clock = clock
-        self._lock = threading.Lock()
-        # nonce -> clock time after which it may be forgotten; insertion order ≈ expiry order.
-        self._seen: OrderedDict[str, float] = OrderedDict()
+        self._clock = clock or AnchoredClock(floor_s=self._replay.floor_s).now_s
 
     def __repr__(self) -> str:
         return (
             f"RequestAuthenticator(token=<redacted>, max_skew_s={self._max_skew_s}, "
-            f"replay_window_s={self._window_s}, vehicle={self._vehicle!r})"
+            f"vehicle={self._vehicle!r})"
         )
 
     @property
     def remembered_nonces(self) -> int:
-        """How many nonces are held right now (bounded by ``max_nonces``)."""
-        with self._lock:
-            return len(self._seen)
+        """How many nonces are held right now."""
+        return len(self._replay)
 
     def __call__(self, body: Mapping[str, Any]) -> ReplyCode | None:
-        code, why = self._check(body)
-        if code is not None:
-            logger.warning("request refused: %s (%s)", code, why)
-        return code
+        return self.check(body).code
 
-    def _check(self, body: Mapping[str, Any]) -> tuple[ReplyCode | None, str]:
+    def sign_reply(self, reply: Mapping[str, Any], request_mac_hex: str) -> dict[str, Any]:
+        """``reply`` with its MAC bound to the request (``companion.wire.signing``)."""
+        return sign_reply(reply, self._key, request_mac_hex)
+
+    def check(self, body: Mapping[str, Any]) -> AuthResult:
         if not isinstance(body, Mapping):
-            return REFUSAL_MALFORMED, "body is not a JSON object"
+            return AuthResult(REFUSAL_MALFORMED, "body is not a JSON object")
         auth = body.get(AUTH_FIELD)
         if auth is None:
-            return REFUSAL_UNAUTHENTICATED, "no auth block"
+            return AuthResult(REFUSAL_UNAUTHENTICATED, "no auth block")
         if not isinstance(auth, Mapping):
-            return REFUSAL_UNAUTHENTICATED, "auth is not an object"
+            return AuthResult(REFUSAL_UNAUTHENTICATED, "auth is not an object")
         ts, nonce, mac = auth.get("ts"), auth.get("nonce"), auth.get("mac")
         if isinstance(ts, bool) or not isinstance(ts, int | float) or not math.isfinite(ts):
-            return REFUSAL_UNAUTHENTICATED, "auth.ts is not a finite number"
+            return AuthResult(REFUSAL_UNAUTHENTICATED, "auth.ts is not a finite number")
         if not isinstance(nonce, str) or not NONCE_MIN_CHARS <= len(nonce) <= NONCE_MAX_CHARS:
-            return REFUSAL_UNAUTHENTICATED, "auth.nonce is not a 16..128 character string"
+            return AuthResult(
+                REFUSAL_UNAUTHENTICATED, "auth.nonce is not a 16..128 character string"
+            )
         if not isinstance(mac, str) or len(mac) != MAC_HEX_CHARS:
-            return REFUSAL_UNAUTHENTICATED, "auth.mac is not 64 hex digits"
+            return AuthResult(REFUSAL_UNAUTHENTICATED, "auth.mac is not 64 hex digits")
         try:
             expected = request_mac(self._key.reveal(), body, float(ts), nonce)
-        except (TypeError, ValueError):
-            return REFUSAL_MALFORMED, "body has no canonical JSON form"
-        if not hmac.compare_digest(expected.encode("ascii"), mac.encode("utf-8")):
-            return REFUSAL_BAD_TOKEN, "MAC mismatch"
+        except (TypeError, ValueError, RecursionError):
+            return AuthResult(REFUSAL_MALFORMED, "body has no canonical JSON form")
+        if not hmac.compare_digest(expected.encode("ascii"), mac.encode("utf-8", "replace")):
+            return AuthResult(REFUSAL_BAD_TOKEN, "MAC mismatch")
         if self._vehicle is not None and body.get("vehicle") != self._vehicle:
-            return REFUSAL_BAD_TOKEN, f"request is not signed for vehicle {self._vehicle!r}"
+            return AuthResult(
+                REFUSAL_BAD_TOKEN, f"request is not signed for vehicle {self._vehicle!r}"
+            )
         now_s = self._clock()
         skew_s = float(ts) - now_s
         if abs(skew_s) > self._max_skew_s:
-            return (
-                REFUSAL_REPLAYED,
-                f"timestamp {skew_s:+.3f} s from now (max ±{self._max_skew_s} s)",
-            )
-        with self._lock:
-            self._expire(now_s)
-            if nonce in self._seen:
-                return REFUSAL_REPLAYED, f"nonce {nonce[:16]}… already seen"
-            if len(self._seen) >= self._max_nonces:
-                return REFUSAL_REPLAYED, f"nonce cache full ({self._max_nonces}); refusing"
-            self._seen[nonce] = now_s + self._window_s
-        return None, "ok"
+            why = f"timestamp {skew_s:+.3f} s from the daemon's clock (max ±{self._max_skew_s:g} s)"
+            return AuthResult(REFUSAL_REPLAYED, why, expected)
+        try:
+            fresh = self._replay.check_and_add(nonce, float(ts), now_s, self._max_skew_s)
+        except ReplayCacheFullError:
+            return AuthResult(REFUSAL_REPLAYED, "nonce cache full; refusing", expected)
+        except OSError as exc:  # not recorded, so not accepted
+            logger.error("replay cache not written: %s", exc)
+            return AuthResult(ReplyCode.INTERNAL, "replay cache not written", expected)
+        if not fresh:
+            return AuthResult(REFUSAL_REPLAYED, "nonce already seen", expected)
+        return AuthResult(None, "ok", expected)
 
-    def _expire(self, now_s: float) -> None:
-        while self._seen:
-            nonce, expires_s = next(iter(self._seen.items()))
-            if expires_s > now_s:
-                break
-            del self._seen[nonce]
+
+def token_path(cfg: AuthConfig, env: Mapping[str, str] | None = None) -> Path | None:
+    """The token file: ``auth.token_file``, else ``$CONFIGURATION_DIRECTORY/mission.token``
+    under systemd (``ConfigurationDirectory=companion``: ``/etc/companion/mission.token``),
+    else ``None``."""
+    env = os.environ if env is None else env
+    if cfg.token_file is not None:
+        return cfg.token_file
+    if env.get("CONFIGURATION_DIRECTORY"):
+        return Path(env["CONFIGURATION_DIRECTORY"].split(":")[0]) / "mission.token"
+    return None
+
+
+def authenticator_from_config(
+    cfg: AuthConfig, *, vehicle: str, state_dir: Path
+) -> RequestAuthenticator | None:
+    """The daemon's authenticator, or ``None`` when ``auth.required = false`` and no token
+    file is configured (or the systemd default path, :func:`token_path`, does not exist).
+
+    :raises ConfigError: ``auth.required`` and no token file configured; the token file is
+        missing or unsafe (:class:`companion.wire.signing.TokenFileError`).
+    """
+    path = token_path(cfg)
+    if path is not None and cfg.token_file is None and not cfg.required and not path.exists():
+        path = None  # the systemd default path is optional when auth is explicitly off
+    if path is None:
+        if cfg.required:
+            raise ConfigError(
+                "auth.required is true but no token file is configured: set auth.token_file "
+                "(docs/deployment.md, section 3), or set auth.required = false to run the "
+                "mission API without authentication (loopback development only)"
+            )
+        return None
+    secret = load_secret(path)
+    state_dir.mkdir(parents=True, exist_ok=True)
+    replay = ReplayCache(state_dir / f"replay-{vehicle}.json", max_nonces=cfg.max_nonces)
+    return RequestAuthenticator(secret, max_skew_s=cfg.max_skew_s, replay=replay, vehicle=vehicle)

@@ -15,8 +15,14 @@ the MAVLink link is still open, and the log is finished last):
    once per mocap batch), the telemetry log (20 Hz) and the failsafe state machine
    (:mod:`companion.daemon.failsafe`); leaving it hands control back (offboard stop → hold);
 8. the mission API (:class:`~companion.daemon.mission_api.MissionApiServer`) with the command
-   handlers (:mod:`companion.daemon.commands`, :mod:`companion.daemon.drop`);
-9. the debug-stall hook, if ``debug.allow_stall``.
+   handlers (:mod:`companion.daemon.commands`, :mod:`companion.daemon.drop`), its
+   authenticator (:func:`~companion.daemon.auth.authenticator_from_config`, built first of
+   all so that a missing token stops the start at once) and the debug-stall hook, if
+   ``debug.allow_stall``.
+
+If the control supervisor or the mission API's task ends while the daemon runs, that part
+has failed: :meth:`CompanionService.run_until` raises :class:`ServiceFailedError`, and leaving
+the service hands control back, so ``companion run`` exits non-zero (systemd restarts it).
 
 systemd: ``READY=1`` once the control loop runs (:meth:`CompanionService.wait_running`, sent by
 :mod:`companion.cli.run`), ``STOPPING=1`` on SIGTERM.
@@ -31,15 +37,16 @@ import time
 from contextlib import AsyncExitStack
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 from companion.config import CompanionConfig
 from companion.control.design import design_for_mode
 from companion.control.law import ControlLaw
 from companion.daemon import preflight
+from companion.daemon.auth import authenticator_from_config
 from companion.daemon.busy import CommandSlot
 from companion.daemon.commands import MissionCommands
 from companion.daemon.control_loop import ControlLoop
-from companion.daemon.debug_stall import DebugStallServer
 from companion.daemon.drop import DropSequence, LearningSignalSource
 from companion.daemon.failsafe import Failsafe
 from companion.daemon.flight_vehicle import MavsdkFlightVehicle
@@ -52,13 +59,14 @@ from companion.daemon.recording import run_telemetry
 from companion.daemon.state_store import StateStore
 from companion.daemon.vehicle_link import VehicleLink
 from companion.daemon.watchdog import SystemdNotifier, Watchdog
+from companion.errors import CompanionError
 from companion.flight.sequencer import FlightSequencer
 from companion.flightlog import FlightLogWriter
 from companion.flightlog.recorder import FlightRecorder
 from companion.tasks import AsyncResource, cancel_and_wait
 from companion.wire.session import open_session
 
-__all__ = ["CompanionService"]
+__all__ = ["CompanionService", "ServiceFailedError"]
 
 log = logging.getLogger(__name__)
 
@@ -67,6 +75,10 @@ _SEVERITY_LEVEL = {
     preflight.Severity.WARNING: logging.WARNING,
     preflight.Severity.INFO: logging.INFO,
 }
+
+
+class ServiceFailedError(CompanionError):
+    """A part of the running daemon (control supervisor, mission API) ended."""
 
 
 class CompanionService(AsyncResource):
@@ -83,6 +95,7 @@ class CompanionService(AsyncResource):
         self.control: ControlLoop | None = None
         self._stack = AsyncExitStack()
         self._supervisor: asyncio.Task[None] | None = None
+        self._failure: asyncio.Future[str] | None = None
 
     async def __aenter__(self) -> CompanionService:
         try:
@@ -97,6 +110,10 @@ class CompanionService(AsyncResource):
 
     async def _enter(self, cfg: CompanionConfig) -> None:
         st = self._stack
+        self._failure = asyncio.get_running_loop().create_future()
+        authenticator = authenticator_from_config(
+            cfg.auth, vehicle=cfg.vehicle.name, state_dir=cfg.state_directory
+        )
         session = open_session(
             listen=cfg.zenoh.listen, connect=cfg.zenoh.connect, extra_json5=cfg.zenoh.extra
         )
@@ -194,6 +211,7 @@ class CompanionService(AsyncResource):
 
         self._supervisor = asyncio.create_task(supervise(), name="control_supervisor")
         st.push_async_callback(stop_control)
+        self._watch(self._supervisor, "control supervisor")
 
         slot = CommandSlot()
         drops = DropSequence(
@@ -227,28 +245,22 @@ class CompanionService(AsyncResource):
             log_path=self.log_path,
             preflight_findings=findings,
         )
-        authenticator = None
-        if cfg.auth.token_file is not None:
-            from companion.daemon.auth import RequestAuthenticator
-            from companion.wire.signing import load_secret
-
-            authenticator = RequestAuthenticator(
-                load_secret(cfg.auth.token_file), vehicle=cfg.vehicle.name
-            )
-        await st.enter_async_context(
+        api = await st.enter_async_context(
             MissionApiServer(
                 session=session,
                 vehicle=cfg.vehicle.name,
                 handler=commands,
                 authenticator=authenticator,
+                max_in_flight=cfg.api.max_in_flight,
+                rate_per_key_hz=cfg.api.rate_per_key_hz,
+                burst_per_key=cfg.api.burst_per_key,
+                debug_stall=control.request_stall if cfg.debug.allow_stall else None,
+                unauthenticated_warning_period_s=cfg.auth.unauthenticated_warning_period_s,
             )
         )
+        self._watch(api.serving, "mission API")
         if cfg.debug.allow_stall:
-            await st.enter_async_context(
-                DebugStallServer(
-                    session=session, vehicle=cfg.vehicle.name, stall=control.request_stall
-                )
-            )
+            log.warning("debug.allow_stall: serving debug_stall (test hook, not for flight)")
         log.info("companion daemon up: vehicle %s, mode %s", cfg.vehicle.name, cfg.control.mode)
 
     async def _warm_up(self) -> None:
@@ -269,6 +281,35 @@ class CompanionService(AsyncResource):
                 log.info("learning-signal design ready in %.2f s", time.monotonic() - t0)
         gc.collect()
         gc.freeze()
+
+    def _watch(self, task: asyncio.Task[None], part: str) -> None:
+        """A part's task ending before the service closes it is a failure of the daemon."""
+
+        def done(t: asyncio.Task[None]) -> None:
+            failure = self._failure
+            if failure is None or failure.done() or t.cancelled():
+                return
+            exc = t.exception()
+            why = f"{part} ended: {exc!r}" if exc is not None else f"{part} ended"
+            log.critical("%s; handing control back and exiting", why, exc_info=exc)
+            failure.set_result(why)
+
+        task.add_done_callback(done)
+
+    async def run_until(self, stop: asyncio.Event) -> None:
+        """Wait until ``stop`` is set.
+
+        :raises ServiceFailedError: a part of the daemon ended first (see module docstring).
+        """
+        assert self._failure is not None, "not entered"
+        stopped = asyncio.ensure_future(stop.wait())
+        waiters: set[asyncio.Future[Any]] = {stopped, self._failure}
+        try:
+            await asyncio.wait(waiters, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            stopped.cancel()
+        if self._failure.done() and not stop.is_set():
+            raise ServiceFailedError(self._failure.result())
 
     async def wait_running(self, timeout_s: float = 5.0) -> bool:
         """Wait until the control loop has run one iteration (then send ``READY=1``)."""

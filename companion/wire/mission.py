@@ -15,10 +15,12 @@ JSON object. Requests::
 
 ``v`` (required) is the protocol version; ``vehicle`` (optional, sent by the mission client)
 must name the vehicle that serves the key, so a signed request cannot be redirected to
-another vehicle; ``request_id`` (optional, ≤ 64 chars) is echoed back; ``auth`` (optional) is
-the signature block of ``companion.wire.signing`` (``{"ts", "nonce", "mac"}``, HMAC-SHA256 over
-the canonical JSON of the rest of the body) and is checked by the daemon for the commands that
-move the vehicle. Unknown fields are refused. Units: ``alt_m``
+another vehicle; ``request_id`` (optional, 1–64 characters of ``A–Z a–z 0–9 . _ : -``) is
+echoed back in the reply; ``auth`` (optional) is the signature block of
+``companion.wire.signing`` (``{"ts", "nonce", "mac"}``, HMAC-SHA256 over the canonical JSON of
+the rest of the body), required by a daemon with a token for every command (``status``
+included). Unknown fields are refused, and so is a body nested deeper than
+:data:`MAX_REQUEST_DEPTH` (the schema's deepest value is ``auth.mac``, depth 2). Units: ``alt_m``
 metres above the takeoff point (z up), ``x_m``/``y_m`` metres in the mocap world frame,
 ``mass_kg`` kilograms. ``dob`` chooses the disturbance observer for this drop (``none``,
 ``standard``, ``hybrid``; ``null`` or absent: the daemon's ``control.dob``); ``method`` the
@@ -32,6 +34,13 @@ Every reply has ``{"v": 1, "cmd": …, "accepted": bool, "completed": bool, "cod
 adds ``mass_kg, dob, method, l2_m, max_dev_m, ss_err_m, log`` (metres, kilograms, the flight
 log path) and the loop's health over the window (``n_samples``, ``missed_samples``,
 ``max_sample_gap_s``), and the status reply (:class:`StatusReply`) the vehicle state.
+A daemon with a token adds ``"auth": {"mac": …}`` to the reply of every request whose MAC it
+verified: the reply's MAC binds it to that request (``companion.wire.signing.sign_reply``),
+and the mission client checks it and the echoed ``request_id``.
+
+``debug_stall`` (``{"v": 1, "cmd": "debug_stall", "duration_s": S}``, 0 < S ≤ 30) is a test
+hook served only with ``debug.allow_stall`` and, like every command, authenticated when the
+daemon has a token.
 
 >>> validate_request("drop", {"v": 1, "cmd": "drop", "mass_kg": 0.095}).dob is None
 True
@@ -47,6 +56,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from enum import StrEnum
 from typing import Annotated, Any, Literal, cast
 
@@ -58,9 +68,12 @@ __all__ = [
     "API_VERSION",
     "COMMANDS",
     "MAX_REQUEST_BYTES",
+    "MAX_REQUEST_DEPTH",
     "REPLY_MODELS",
+    "REQUEST_ID_PATTERN",
     "REQUEST_MODELS",
     "ActuationMode",
+    "DebugStallRequest",
     "DobSetting",
     "DropReport",
     "DropRequest",
@@ -76,6 +89,7 @@ __all__ = [
     "aborted",
     "decode_body",
     "refuse",
+    "request_id_of",
     "validate_request",
 ]
 
@@ -83,7 +97,14 @@ __all__ = [
 API_VERSION = 1
 #: Largest accepted request payload, bytes.
 MAX_REQUEST_BYTES = 4096
+#: Deepest nesting of arrays and objects a request may have (the body is depth 1).
+MAX_REQUEST_DEPTH = 4
+#: What a ``request_id`` may contain: printable ASCII without spaces or quotes, so an echoed
+#: or logged id can never carry a control character or a line break.
+REQUEST_ID_PATTERN = r"^[A-Za-z0-9._:-]{1,64}$"
 
+
+_REQUEST_ID_RE = re.compile(REQUEST_ID_PATTERN)
 
 
 class ActuationMode(StrEnum):
@@ -120,7 +141,7 @@ class ReplyCode(StrEnum):
     ALREADY_RELEASED = "already_released"
     #: no payload is known to be attached (fresh or corrupt state, never confirmed)
     PAYLOAD_UNKNOWN = "payload_unknown"
-    BUSY = "busy"  #: another command is in progress
+    BUSY = "busy"  #: another command is in progress, or too many requests in flight
     FAILSAFE = "failsafe"  #: a failsafe is active
     #: the autopilot's set-up fails a check the daemon makes before flying (see ``status``)
     PREFLIGHT = "preflight"
@@ -130,6 +151,7 @@ class ReplyCode(StrEnum):
     UNAUTHENTICATED = "unauthenticated"  #: no auth block where one is required
     BAD_TOKEN = "bad_token"  #: signature does not match the vehicle's token
     REPLAYED = "replayed"  #: nonce already seen or timestamp out of the window
+    RATE_LIMITED = "rate_limited"  #: more requests on this key than its rate limit allows
     MALFORMED = "malformed"  #: not a JSON object of the schema
     OVERSIZED = "oversized"  #: payload larger than MAX_REQUEST_BYTES
     UNSUPPORTED_VERSION = "unsupported_version"  #: ``v`` is not API_VERSION
@@ -137,6 +159,8 @@ class ReplyCode(StrEnum):
     # client side only (the mission package; never sent by the daemon)
     TIMEOUT = "timeout"  #: no reply within the client's timeout
     UNREACHABLE = "unreachable"  #: no daemon at the endpoint / no queryable
+    #: a signed request got no reply bound to it (no or a wrong reply MAC, another request_id)
+    UNVERIFIED_REPLY = "unverified_reply"
 
 
 class RequestRefusedError(DropRefusedError):
@@ -156,7 +180,9 @@ class _Request(BaseModel):
 
     v: Literal[1] = Field(description="protocol version, must be 1")
     vehicle: str | None = Field(default=None, max_length=64, description="target vehicle")
-    request_id: str | None = Field(default=None, max_length=64, description="echoed back")
+    request_id: str | None = Field(
+        default=None, pattern=REQUEST_ID_PATTERN, description="echoed back"
+    )
     auth: dict[str, Any] | None = Field(default=None, description="signature block")
 
 
@@ -198,7 +224,16 @@ class StatusRequest(_Request):
     cmd: Literal["status"]
 
 
-Request = TakeoffRequest | DropRequest | GotoRequest | LandRequest | StatusRequest
+class DebugStallRequest(_Request):
+    """Test hook (``debug.allow_stall``): block the control loop for ``duration_s`` seconds."""
+
+    cmd: Literal["debug_stall"]
+    duration_s: _Finite = Field(gt=0.0, le=30.0)
+
+
+Request = (
+    TakeoffRequest | DropRequest | GotoRequest | LandRequest | StatusRequest | DebugStallRequest
+)
 
 #: cmd -> request model.
 REQUEST_MODELS: dict[str, type[_Request]] = {
@@ -207,6 +242,7 @@ REQUEST_MODELS: dict[str, type[_Request]] = {
     "goto": GotoRequest,
     "land": LandRequest,
     "status": StatusRequest,
+    "debug_stall": DebugStallRequest,
 }
 #: The commands every daemon serves (``goto`` is optional).
 COMMANDS: tuple[str, ...] = ("takeoff", "drop", "land", "status")
@@ -277,6 +313,7 @@ REPLY_MODELS: dict[str, type[Reply]] = {
     "goto": Reply,
     "land": Reply,
     "status": StatusReply,
+    "debug_stall": Reply,
 }
 
 _ARGUMENT_CODES = {
@@ -285,6 +322,7 @@ _ARGUMENT_CODES = {
     "x_m": ReplyCode.INVALID_ARGUMENT,
     "y_m": ReplyCode.INVALID_ARGUMENT,
     "dob": ReplyCode.INVALID_ARGUMENT,
+    "duration_s": ReplyCode.INVALID_ARGUMENT,
     "method": ReplyCode.INVALID_ARGUMENT,
     "v": ReplyCode.UNSUPPORTED_VERSION,
 }
@@ -327,7 +365,15 @@ def decode_body(payload: bytes | None, *, max_bytes: int = MAX_REQUEST_BYTES) ->
     """Check the size of a request payload and parse it as one JSON object.
 
     ``NaN``/``Infinity`` tokens are accepted here so that a NaN mass is refused as
-    ``invalid_mass`` by :func:`validate_request`, not as malformed JSON.
+    ``invalid_mass`` by :func:`validate_request`, not as malformed JSON. Any payload is
+    answered by a refusal, never by another exception: binary (not UTF-8), not JSON, nested
+    beyond the parser's recursion limit or beyond :data:`MAX_REQUEST_DEPTH`, an integer with
+    more digits than Python converts.
+
+    >>> decode_body(b"[" * 2000 + b"]" * 2000)
+    Traceback (most recent call last):
+    ...
+    companion.wire.mission.RequestRefusedError: not UTF-8 JSON: nested too deeply
 
     :raises RequestRefusedError: ``oversized`` or ``malformed``.
     """
@@ -339,11 +385,44 @@ def decode_body(payload: bytes | None, *, max_bytes: int = MAX_REQUEST_BYTES) ->
         )
     try:
         body = json.loads(payload.decode("utf-8"))
+    except RecursionError as exc:
+        raise RequestRefusedError(ReplyCode.MALFORMED, "not UTF-8 JSON: nested too deeply") from exc
     except (UnicodeDecodeError, ValueError) as exc:
         raise RequestRefusedError(ReplyCode.MALFORMED, f"not UTF-8 JSON: {exc}") from exc
     if not isinstance(body, dict):
         raise RequestRefusedError(ReplyCode.MALFORMED, "request is not a JSON object")
+    if _deeper_than(body, MAX_REQUEST_DEPTH):
+        raise RequestRefusedError(
+            ReplyCode.MALFORMED, f"request nested deeper than {MAX_REQUEST_DEPTH} levels"
+        )
     return body
+
+
+def _deeper_than(value: Any, max_depth: int) -> bool:
+    """Whether ``value`` nests lists/dicts deeper than ``max_depth`` (iterative: no recursion)."""
+    stack: list[tuple[Any, int]] = [(value, 1)]
+    while stack:
+        item, depth = stack.pop()
+        children = item.values() if isinstance(item, dict) else item
+        for child in children:
+            if isinstance(child, dict | list):
+                if depth + 1 > max_depth:
+                    return True
+                stack.append((child, depth + 1))
+    return False
+
+
+def request_id_of(body: Any) -> str | None:
+    """The body's ``request_id`` if it is one the schema allows (safe to echo and log), else
+    ``None``.
+
+    >>> request_id_of({"request_id": "a1"}), request_id_of({"request_id": "a\\nb"})
+    ('a1', None)
+    """
+    rid = body.get("request_id") if isinstance(body, dict) else None
+    if isinstance(rid, str) and _REQUEST_ID_RE.fullmatch(rid) is not None:
+        return rid
+    return None
 
 
 def validate_request(cmd: str, body: dict[str, Any]) -> Request:

@@ -14,6 +14,14 @@ seconds) and ``nonce`` are covered too. The mission client signs with :func:`sig
 the daemon verifies with ``companion.daemon.auth.RequestAuthenticator``, which also checks
 the timestamp's skew and remembers nonces.
 
+Replies are bound to their request: a daemon with a token adds ``"auth": {"mac": …}`` to the
+reply of a request whose MAC it verified, HMAC-SHA256 over ``companion-reply-v1\n`` and the
+canonical JSON of ``{"reply": <reply without "auth">, "request_mac": <the request's mac>}``
+(:func:`sign_reply`). The mission client accepts a reply to a signed request only if
+:func:`verify_reply` holds with its own request's MAC, so a reply cannot be forged, nor one
+reply passed off as the answer to another request. The prefix keeps a reply MAC from ever
+being valid as a request MAC.
+
 The token lives in a file readable only by its owner (:func:`load_token`). It is never
 passed on a command line and never logged: hold it in a :class:`Secret`, whose ``repr`` and
 ``str`` are redacted.
@@ -56,8 +64,11 @@ __all__ = [
     "key_bytes",
     "load_secret",
     "load_token",
+    "reply_mac",
     "request_mac",
+    "sign_reply",
     "sign_request",
+    "verify_reply",
 ]
 
 #: Key of the auth block in a request body.
@@ -72,6 +83,8 @@ NONCE_MIN_CHARS: Final = 16
 NONCE_MAX_CHARS: Final = 128
 #: Length of ``auth.mac``: SHA-256 in hex.
 MAC_HEX_CHARS: Final = 64
+#: Domain prefix of a reply MAC's message (a request MAC's message starts with ``{``).
+_REPLY_DOMAIN: Final = b"companion-reply-v1\n"
 
 
 class TokenFileError(ConfigError):
@@ -240,3 +253,41 @@ def sign_request(
         raise ValueError(f"body names vehicle {signed['vehicle']!r}, not {vehicle!r}")
     signed[AUTH_FIELD] = {"ts": ts, "nonce": nonce, "mac": request_mac(key, signed, ts, nonce)}
     return signed
+
+
+def reply_mac(key: bytes, reply: Mapping[str, Any], request_mac_hex: str) -> str:
+    """HMAC-SHA256 (hex) of ``reply`` without its ``auth`` block, bound to the request whose
+    MAC is ``request_mac_hex``. Raises ``TypeError``/``ValueError`` for a reply that has no
+    canonical JSON form (NaN: the server sends ``null`` instead)."""
+    unsigned = {k: v for k, v in reply.items() if k != AUTH_FIELD}
+    message = _REPLY_DOMAIN + canonical_json({"reply": unsigned, "request_mac": request_mac_hex})
+    return hmac.new(key, message, hashlib.sha256).hexdigest()
+
+
+def sign_reply(
+    reply: Mapping[str, Any], token: bytes | Secret, request_mac_hex: str
+) -> dict[str, Any]:
+    """A copy of ``reply`` with ``"auth": {"mac": …}`` bound to the request's MAC.
+
+    >>> token = b"0123456789abcdef0123456789abcdef"
+    >>> r = sign_reply({"accepted": True, "code": "ok"}, token, "ab" * 32)
+    >>> verify_reply(r, token, "ab" * 32), verify_reply(r, token, "cd" * 32)
+    (True, False)
+    """
+    signed = {k: v for k, v in reply.items() if k != AUTH_FIELD}
+    signed[AUTH_FIELD] = {"mac": reply_mac(key_bytes(token), signed, request_mac_hex)}
+    return signed
+
+
+def verify_reply(reply: Mapping[str, Any], token: bytes | Secret, request_mac_hex: str) -> bool:
+    """Whether ``reply`` carries a valid MAC bound to the request whose MAC is
+    ``request_mac_hex`` (constant-time compare)."""
+    auth = reply.get(AUTH_FIELD)
+    mac = auth.get("mac") if isinstance(auth, Mapping) else None
+    if not isinstance(mac, str) or len(mac) != MAC_HEX_CHARS:
+        return False
+    try:
+        expected = reply_mac(key_bytes(token), reply, request_mac_hex)
+    except (TypeError, ValueError, RecursionError):
+        return False
+    return hmac.compare_digest(expected.encode("ascii"), mac.encode("utf-8", "replace"))
