@@ -167,9 +167,18 @@ class _Binding:
     request_mac: str | None = None
 
     def accepts(self, data: dict[str, Any]) -> bool | None:
-        """``True``: the reply to this request; ``None``: an unsigned refusal of it (when
-        signed); ``False``: not this request's reply."""
-        if data.get("request_id") != self.request_id:
+        """``True``: the reply to this request; ``None``: a refusal the daemon sends before it
+        has read or verified the request (no request id or no MAC: rate limited, busy, ...);
+        ``False``: not this request's reply."""
+        unsigned_refusal = (
+            not data.get("accepted")
+            and data.get("code") in UNSIGNED_REFUSALS
+            and "auth" not in data
+        )
+        rid = data.get("request_id")
+        if rid is None and unsigned_refusal:
+            return None  # refused before the daemon read the request (busy, rate limited, ...)
+        if rid != self.request_id:
             return False
         if self.token is None or self.request_mac is None:
             return True
@@ -177,8 +186,7 @@ class _Binding:
 
         if verify_reply(data, self.token, self.request_mac):
             return True
-        unsigned_refusal = not data.get("accepted") and data.get("code") in UNSIGNED_REFUSALS
-        return None if unsigned_refusal and "auth" not in data else False
+        return None if unsigned_refusal else False
 
 
 def _query_blocking(

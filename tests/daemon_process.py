@@ -11,6 +11,12 @@ Used by the fault-injection and restart tests (and ``benchmarks/soak.py``)::
 The daemon's config is written to ``<tmp>/daemon.toml`` (MAVLink URL and zenoh endpoints of
 the SITL, a free mission-API listen port, logs in ``<tmp>/logs``, state in ``<tmp>/state``)
 plus ``extra`` TOML appended verbatim. Its stderr goes to ``<tmp>/daemon-stderr.log``.
+
+Authentication: with ``token`` the daemon gets it as ``<tmp>/mission.token`` (mode 0600,
+``[auth] token_file``), :meth:`DaemonHandle.mission` passes ``--token-file`` and
+:meth:`DaemonHandle.status` / :meth:`DaemonHandle.query` sign (``sign=False`` for a raw body).
+Without a token (and no ``[auth]`` table in ``extra``) the config says ``[auth] required =
+false``, as a developer on loopback would.
 """
 
 from __future__ import annotations
@@ -44,7 +50,12 @@ class DaemonHandle:
     tmp: Path
     err_path: Path
     config_path: Path
+    token: bytes | None = field(default=None, repr=False)
     _session: Any = field(default=None, repr=False)
+
+    @property
+    def token_file(self) -> Path | None:
+        return self.tmp / "mission.token" if self.token is not None else None
 
     @property
     def log_dir(self) -> Path:
@@ -68,16 +79,34 @@ class DaemonHandle:
             self._session = None
 
     def mission(self, *args: str, timeout_s: float = 60.0) -> tuple[int, dict[str, Any]]:
-        """``python -m mission ARGS --json`` in its own process; (exit code, reply)."""
+        """``python -m mission ARGS --json`` in its own process; (exit code, reply). With the
+        handle's token and no ``--token-file`` in ``args``, the token file is passed."""
         cmd = [sys.executable, "-m", "mission", *args, "--connect", self.connect, "--json"]
+        if self.token_file is not None and "--token-file" not in args:
+            cmd += ["--token-file", str(self.token_file)]
         p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, cwd=REPO)
         lines = p.stdout.strip().splitlines()
         if not lines:
             raise AssertionError(f"mission {args}: no output; stderr: {p.stderr[-2000:]}")
         return p.returncode, json.loads(lines[-1])
 
-    def query(self, cmd: str, body: Mapping[str, Any], timeout_s: float = 30.0) -> dict[str, Any]:
-        """A raw mission-API request body (e.g. signed, replayed) from a zenoh client."""
+    def query(
+        self,
+        cmd: str,
+        body: Mapping[str, Any],
+        timeout_s: float = 30.0,
+        *,
+        sign: bool | None = None,
+    ) -> dict[str, Any]:
+        """A mission-API request body from a zenoh client; signed with the handle's token
+        when ``sign`` (default: when the handle has a token and the body no ``auth``)."""
+        if sign is None:
+            sign = self.token is not None and "auth" not in body
+        if sign:
+            from companion.wire.signing import sign_request
+
+            assert self.token is not None, "no token to sign with"
+            body = sign_request(body, self.token, vehicle="drone1")
         s = self.session()
         for reply in s.get(
             f"companion/drone1/{cmd}", payload=json.dumps(dict(body)), timeout=timeout_s
@@ -125,7 +154,18 @@ class DaemonHandle:
         return self.err_path.read_text(encoding="utf-8", errors="replace")
 
 
-def _config_text(sitl: SitlHandle, tmp: Path, listen: str, mode: str, extra: str) -> str:
+def _config_text(
+    sitl: SitlHandle, tmp: Path, listen: str, mode: str, extra: str, token: bytes | None
+) -> str:
+    if token is not None:
+        token_file = tmp / "mission.token"
+        token_file.unlink(missing_ok=True)
+        fd = os.open(token_file, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        os.write(fd, token + b"\n")
+        os.close(fd)
+        extra = f'[auth]\ntoken_file = "{token_file}"\n{extra}'
+    elif "[auth]" not in extra:
+        extra = f"[auth]\nrequired = false\n{extra}"
     return (
         f'[vehicle]\nmavlink_url = "{sitl.mavsdk_url}"\n'
         f'[zenoh]\nconnect = ["{sitl.zenoh_endpoint}"]\nlisten = ["{listen}"]\n'
@@ -142,17 +182,20 @@ def start_daemon(
     extra: str = "",
     env: Mapping[str, str] | None = None,
     ready_timeout_s: float = 30.0,
+    token: bytes | None = None,
+    argv: list[str] | None = None,
 ) -> DaemonHandle:
-    """Start ``python -m companion run`` and wait for its ``companion ready`` line."""
+    """Start ``python -m companion run`` (or ``argv`` + ``--config FILE``) and wait for its
+    ``companion ready`` line."""
     tmp.mkdir(parents=True, exist_ok=True)
     listen = f"tcp/127.0.0.1:{free_tcp_port()}"
     cfg = tmp / "daemon.toml"
-    cfg.write_text(_config_text(sitl, tmp, listen, mode, extra), encoding="utf-8")
+    cfg.write_text(_config_text(sitl, tmp, listen, mode, extra, token), encoding="utf-8")
     err = tmp / "daemon-stderr.log"
     penv = {**os.environ, "PYTHONPATH": str(REPO), **(env or {})}
     with err.open("a", encoding="utf-8") as err_fh:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "companion", "run", "--config", str(cfg)],
+            [*(argv or [sys.executable, "-m", "companion", "run"]), "--config", str(cfg)],
             stdout=subprocess.PIPE,
             stderr=err_fh,
             text=True,
@@ -170,7 +213,7 @@ def start_daemon(
         proc.kill()
         proc.wait()
         raise AssertionError(f"daemon did not start: {err.read_text()[-3000:]}")
-    return DaemonHandle(sitl, proc, listen, tmp, err, cfg)
+    return DaemonHandle(sitl, proc, listen, tmp, err, cfg, token)
 
 
 @contextlib.contextmanager
@@ -181,9 +224,11 @@ def running_daemon(
     mode: str = "thrust",
     extra: str = "",
     env: Mapping[str, str] | None = None,
+    token: bytes | None = None,
+    argv: list[str] | None = None,
 ) -> Iterator[DaemonHandle]:
     """:func:`start_daemon`, killed (if still running) and its zenoh session closed on exit."""
-    d = start_daemon(sitl, tmp, mode=mode, extra=extra, env=env)
+    d = start_daemon(sitl, tmp, mode=mode, extra=extra, env=env, token=token, argv=argv)
     try:
         yield d
     finally:

@@ -251,7 +251,7 @@ def test_faults_watchdog_stall(flight: FaultFlight) -> None:
     keeps re-sending the last setpoint at 20 Hz, so the autopilot stays in offboard (its
     offboard-loss timer is fed); the vehicle stays airborne and the loop takes over again."""
     d = _hovering_in_offboard(flight.d)
-    r = d.query("debug_stall", {"duration_s": 1.5})
+    r = d.query("debug_stall", {"v": 1, "cmd": "debug_stall", "duration_s": 1.5})
     assert r["accepted"], r
     t0 = time.monotonic()
     time.sleep(3.0)

@@ -361,6 +361,8 @@ def _daemon_phase(
 
     mission_listen = f"tcp/127.0.0.1:{_free_port(1)}"
     cfg = tmp / "bench.toml"
+    if "[auth]" not in extra_toml:  # a bench on loopback, as a developer runs it
+        extra_toml = f"[auth]\nrequired = false\n{extra_toml}"
     cfg.write_text(
         f'[vehicle]\nname = "bench"\nmavlink_url = "udpin://127.0.0.1:{standin.port}"\n'
         f'[zenoh]\nconnect = ["{z_listen}"]\nlisten = ["{mission_listen}"]\n'

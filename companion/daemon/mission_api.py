@@ -293,6 +293,8 @@ class MissionApiServer(AsyncResource):
         task, self._task = self._task, None
         try:
             await cancel_and_wait(task)
+        except Exception as exc:  # the failure ended `serving`, which the owner watches
+            _log.debug("mission API task had failed: %r", exc)
         finally:
             self._refusals.flush()
             while True:  # queries that arrived but were never started
@@ -391,8 +393,10 @@ class MissionApiServer(AsyncResource):
         loop, failed = self._loop, self._failed
 
         def set_failed() -> None:
-            if failed is not None and not failed.done():
-                failed.set_exception(exc)
+            if failed is not None and not failed.done():  # never a BaseException on the loop
+                error = RuntimeError(f"mission API intake thread died: {exc!r}")
+                error.__cause__ = exc
+                failed.set_exception(error)
 
         if loop is not None and self._open:
             with contextlib.suppress(RuntimeError):

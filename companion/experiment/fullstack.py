@@ -10,7 +10,9 @@ Per case, in real time:
    default method and a per-case log directory; torch is never loaded in it;
 3. the mission client (:mod:`mission.client`) sends ``takeoff(1.0)``, then
    ``drop(mass, dob=…, method=…)`` — the daemon validates, releases, records the 7.7 s window
-   and replies with the metrics — and, with ``land=True``, ``land()``;
+   and replies with the metrics — and, with ``land=True``, ``land()``; every request is signed
+   with a token made for the case (``<case>/mission.token``, mode 0600, the daemon's
+   ``auth.token_file``), as on a vehicle;
    Before the daemon starts, the hooked payload is recorded in its state file
    (:meth:`~companion.daemon.state_store.StateStore.record_attached`, ``source="operator"``:
    the operator's confirmation after loading a payload), as the daemon refuses drops of a
@@ -47,6 +49,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
+import secrets
 import shutil
 import subprocess
 import sys
@@ -148,10 +152,26 @@ def _cache_dir(opts: FullStackOptions) -> Path:
     return opts.work_dir.resolve() / "shared-state" / "learning_signals"
 
 
-async def _mission(case: Case, connect: str, opts: FullStackOptions) -> dict[str, Any]:
+def _write_token(path: Path) -> bytes:
+    """A fresh random token in ``path`` (mode 0600, replaced if present)."""
+    token = secrets.token_hex(16).encode()
+    path.unlink(missing_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    try:
+        os.write(fd, token + b"\n")
+    finally:
+        os.close(fd)
+    return token
+
+
+async def _mission(
+    case: Case, connect: str, opts: FullStackOptions, token: bytes
+) -> dict[str, Any]:
     from mission import client
 
-    r = await client.takeoff(opts.takeoff_alt_m, connect=connect, timeout_s=opts.timeout_s)
+    r = await client.takeoff(
+        opts.takeoff_alt_m, connect=connect, timeout_s=opts.timeout_s, token=token
+    )
     if not r.accepted:
         raise FullStackError(f"takeoff refused: {r.code} {r.error}")
     rep = await client.drop(
@@ -160,10 +180,11 @@ async def _mission(case: Case, connect: str, opts: FullStackOptions) -> dict[str
         method=case.method,
         connect=connect,
         timeout_s=opts.timeout_s,
+        token=token,
     )
     out = rep.model_dump(mode="json")
     if opts.land and rep.accepted:
-        await client.land(connect=connect, timeout_s=opts.timeout_s)
+        await client.land(connect=connect, timeout_s=opts.timeout_s, token=token)
     return out
 
 
@@ -173,6 +194,7 @@ def _fly_daemon(
     """Start the case's daemon against ``sitl``, fly the mission, SIGTERM the daemon."""
     d = opts.work_dir / case.name
     method = case.method or "lifted"
+    token = _write_token(d / "mission.token")
     (d / "daemon.toml").write_text(
         f'[vehicle]\nmavlink_url = "{sitl.mavsdk_url}"\nautopilot = "{opts.autopilot}"\n'
         f'[zenoh]\nconnect = ["{sitl.zenoh_endpoint}"]\nlisten = ["{listen}"]\n'
@@ -183,6 +205,7 @@ def _fly_daemon(
         f'[log]\ndirectory = "{(d / "logs").resolve()}"\n'
         f"[hover]\nsettle_s = {opts.settle_s!r}\nsteady_s = {opts.steady_s!r}\n"
         f'[state]\ndirectory = "{(d / "state").resolve()}"\n'
+        f'[auth]\ntoken_file = "{(d / "mission.token").resolve()}"\n'
     )
     with (d / "daemon.log").open("w") as err:
         daemon = subprocess.Popen(
@@ -203,7 +226,7 @@ def _fly_daemon(
                 wait_px4_ready(sitl, timeout_s=60.0)
             except TimeoutError as exc:
                 raise FullStackError(f"{case.name}: {exc}") from exc
-        return asyncio.run(_mission(case, listen, opts))
+        return asyncio.run(_mission(case, listen, opts, token))
     finally:
         stop_process(daemon)
 
