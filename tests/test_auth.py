@@ -495,7 +495,7 @@ def test_authenticator_from_config_requires_a_token(tmp_path: Path) -> None:
     from companion.wire.signing import TokenFileError
 
     state = tmp_path / "state"
-    with pytest.raises(ConfigError, match="auth.required"):
+    with pytest.raises(ConfigError, match=r"auth\.required"):
         authenticator_from_config(AuthConfig(), vehicle="drone1", state_dir=state)
     off = AuthConfig(required=False)
     assert authenticator_from_config(off, vehicle="drone1", state_dir=state) is None
@@ -561,6 +561,7 @@ def pki(tmp_path_factory: pytest.TempPathFactory) -> Path:
         ("drone1", "IP:127.0.0.1,DNS:localhost"),
         ("ground-station", "DNS:ground-station"),
         ("intruder", "DNS:intruder"),
+        ("vicon-bridge", "DNS:vicon-bridge"),
     ]:
         _openssl(
             "req", *ec, "-keyout", str(d / f"{name}-key.pem"), "-out", str(d / f"{name}.csr"),
@@ -668,6 +669,51 @@ def test_zenoh_tls_example_mtls_and_acl(pki: Path, tls_vehicle: tuple[int, int])
     try:
         assert _replies(local, "companion/drone1/status", for_s=5.0) == [b'{"accepted": true}']
     finally:
+        local.close()
+
+
+def test_zenoh_tls_example_ground_station_cannot_publish_or_serve(
+    pki: Path, tls_vehicle: tuple[int, int]
+) -> None:
+    """With the example config the ground station may only ask: a queryable it declares on
+    companion/drone1/** (impersonating the daemon) never answers a query from the vehicle's
+    own processes, and a pose it publishes on vicon/drone1/** (forging mocap) never reaches
+    a subscriber on the vehicle; an intruder's CN can do neither; the VICON bridge's CN can
+    publish poses (and nothing else)."""
+    tcp_port, tls_port = tls_vehicle
+    local = zenoh.open(session_config(connect=[f"tcp/127.0.0.1:{tcp_port}"], mode="client"))
+    got: list[bytes] = []
+    sub = local.declare_subscriber("vicon/drone1/**", lambda s: got.append(s.payload.to_bytes()))
+    try:
+        for name in ("ground-station", "intruder"):
+            remote = _tls_client(pki, tls_port, name)
+            try:
+                forged = remote.declare_queryable(
+                    "companion/drone1/status", lambda q: q.reply(q.key_expr, b"forged")
+                )
+                time.sleep(0.5)  # declarations propagate
+                deadline = time.monotonic() + 2.0
+                while time.monotonic() < deadline:
+                    remote.put("vicon/drone1/pose", b"forged-pose")
+                    replies = _replies(local, "companion/drone1/status", for_s=0.3)
+                    assert b"forged" not in replies, name
+                    assert replies == [b'{"accepted": true}'], name
+                forged.undeclare()
+            finally:
+                remote.close()
+        assert got == []
+        bridge = _tls_client(pki, tls_port, "vicon-bridge")  # the one allowed to publish
+        try:
+            deadline = time.monotonic() + 5.0
+            while not got and time.monotonic() < deadline:
+                bridge.put("vicon/drone1/pose", b"pose")
+                time.sleep(0.1)
+            assert set(got) == {b"pose"}
+            assert _replies(bridge, "companion/drone1/status", for_s=1.0) == []  # may not ask
+        finally:
+            bridge.close()
+    finally:
+        sub.undeclare()
         local.close()
 
 

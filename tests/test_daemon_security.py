@@ -125,6 +125,7 @@ def test_hostile_requests_answered_api_keeps_serving(secured: DaemonHandle) -> N
         "injected_request_id": "unauthenticated",  # no auth block: refused before the schema
         "unknown_keys": "unauthenticated",
         "wrong_types": "unauthenticated",
+        "big_int": "unauthenticated",  # 4000 digits still parse (Python's limit is 4300)
     }
     for (cmd, case), code in answers.items():
         want = expected.get(case, "malformed")
