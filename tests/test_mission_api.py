@@ -160,11 +160,12 @@ async def test_mission_api_takeoff_land_status(daemon: Daemon) -> None:
         (0.0, ReplyCode.INVALID_MASS),
         (None, ReplyCode.INVALID_MASS),
         (True, ReplyCode.INVALID_MASS),
-        (0.5, ReplyCode.MASS_OVER_CAPACITY),
     ],
 )
 async def test_mission_api_drop_bad_mass_refused(daemon: Daemon, mass: Any, code: str) -> None:
-    """Bad masses are refused with the right code and the payload stays attached."""
+    """Bad masses are refused by the server's schema check with the right code, before the
+    handler, and the payload stays attached. (The capacity check is the daemon's, not the
+    server's: tests/test_daemon_security.py asks a real daemon for 5 kg.)"""
     report = await mission.drop(mass, connect=daemon.connect, timeout_s=10)
     assert not report.accepted
     assert not report.completed
@@ -174,8 +175,7 @@ async def test_mission_api_drop_bad_mass_refused(daemon: Daemon, mass: Any, code
     status = await mission.status(connect=daemon.connect)
     assert status.payload_released is False
     # server-side refusals never reach the handler
-    reached = [c for c in daemon.handler.calls if c[0] == "drop"]
-    assert len(reached) == (1 if code == ReplyCode.MASS_OVER_CAPACITY else 0)
+    assert [c for c in daemon.handler.calls if c[0] == "drop"] == []
 
 
 async def test_mission_api_second_drop_refused(daemon: Daemon) -> None:
