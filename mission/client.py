@@ -30,6 +30,7 @@ import asyncio
 import json
 import math
 import os
+import random
 import time
 import uuid
 from dataclasses import dataclass
@@ -80,6 +81,9 @@ DEFAULT_VEHICLE = "drone1"
 DEFAULT_TIMEOUT_S = 30.0
 
 _R = TypeVar("_R", bound=Reply)
+
+#: Pause before resending a request refused at the daemon's door, s (uniform in the range).
+RETRY_PAUSE_S: tuple[float, float] = (0.02, 0.1)
 
 #: Refusals a daemon with a token sends without a MAC (it cannot verify the request first).
 UNSIGNED_REFUSALS: frozenset[str] = frozenset(
@@ -255,27 +259,49 @@ async def request(
     :raises MissionTimeoutError: no reply in ``timeout_s``.
     :raises MissionUnreachableError: no daemon or no queryable.
     :raises MissionError: ``unverified_reply`` (module docstring), ``oversized``.
+
+    A refusal at the daemon's door (``rate_limited``, or ``busy`` for too many requests in
+    flight; neither read the request) is retried, freshly signed, after a random pause of
+    :data:`RETRY_PAUSE_S` until ``timeout_s``; the last such refusal is returned. So a flood
+    of bogus requests on a key delays a genuine one rather than refusing it.
     """
     if not timeout_s > 0:
         raise ValueError(f"timeout_s must be > 0 s, got {timeout_s}")
-    body: dict[str, Any] = {
+    unsigned: dict[str, Any] = {
         "v": API_VERSION,
         "cmd": cmd,
         "vehicle": vehicle,
         **_json_compatible(args),
         "request_id": uuid.uuid4().hex,
     }
-    binding = _Binding(body["request_id"])
-    if token is not None:
-        body = _sign(body, token, vehicle)
-        binding = _Binding(body["request_id"], token, body["auth"]["mac"])
-    payload = json.dumps(body).encode()
-    if len(payload) > MAX_REQUEST_BYTES:
-        raise MissionError(
-            ReplyCode.OVERSIZED, f"request of {len(payload)} B exceeds {MAX_REQUEST_BYTES} B"
-        )
     key = f"companion/{vehicle}/{cmd}"
-    return await asyncio.to_thread(_query_blocking, key, payload, connect, timeout_s, binding)
+    deadline_s = time.monotonic() + timeout_s
+    while True:
+        body, binding = unsigned, _Binding(unsigned["request_id"])
+        if token is not None:  # signed per attempt: a retry is a fresh nonce and timestamp
+            body = _sign(unsigned, token, vehicle)
+            binding = _Binding(body["request_id"], token, body["auth"]["mac"])
+        payload = json.dumps(body).encode()
+        if len(payload) > MAX_REQUEST_BYTES:
+            raise MissionError(
+                ReplyCode.OVERSIZED, f"request of {len(payload)} B exceeds {MAX_REQUEST_BYTES} B"
+            )
+        left_s = max(0.05, deadline_s - time.monotonic())
+        data = await asyncio.to_thread(_query_blocking, key, payload, connect, left_s, binding)
+        pause_s = random.uniform(*RETRY_PAUSE_S)
+        if not _retryable(data) or time.monotonic() + pause_s >= deadline_s - 0.1:
+            return data
+        await asyncio.sleep(pause_s)
+
+
+def _retryable(data: dict[str, Any]) -> bool:
+    """A refusal at the daemon's door (rate limit, requests in flight): the request was not
+    read, so sending it again (freshly signed) cannot run it twice."""
+    return (
+        not data.get("accepted")
+        and data.get("request_id") is None
+        and data.get("code") in (ReplyCode.RATE_LIMITED, ReplyCode.BUSY)
+    )
 
 
 async def _typed(cmd: str, model: type[_R], args: dict[str, Any], common: dict[str, Any]) -> _R:

@@ -82,9 +82,39 @@ async def test_rate_limit_per_key() -> None:
         assert (await mission.status(connect=endpoint)).ok
 
 
+async def test_genuine_request_gets_through_a_flood_on_its_key() -> None:
+    """While another process-like sender floods the status key far beyond its rate limit,
+    a genuine signed status still gets its answer (the client retries door refusals)."""
+    auth = RequestAuthenticator(TOKEN, vehicle="drone1")
+    async for endpoint, server, _ in _server(authenticator=auth, rate_per_key_hz=10.0,
+                                             burst_per_key=5):  # fmt: skip
+        stop = threading.Event()
+
+        def flood(endpoint: str = endpoint, stop: threading.Event = stop) -> None:
+            s = open_session(connect=[endpoint], mode="client")
+            try:
+                while not stop.is_set():
+                    s.get("companion/drone1/status", lambda r: None, payload=b"x", timeout=1)
+                    stop.wait(0.005)
+            finally:
+                s.close()
+
+        sender = threading.Thread(target=flood)
+        sender.start()
+        try:
+            await asyncio.sleep(0.5)
+            st = await mission.status(connect=endpoint, token=TOKEN, timeout_s=10)
+        finally:
+            stop.set()
+            sender.join()
+        assert st.ok, st
+        assert server.replies_by_code["rate_limited"] > 20
+
+
 async def test_in_flight_bound() -> None:
     """With max_in_flight requests running (slow drops), the next one is refused busy at
-    once; a slot frees when a request completes."""
+    the door (the client retries it until its timeout); a slot frees when a request
+    completes."""
     handler = FakeHandler(drop_delay_s=1.5)
     async for endpoint, server, _ in _server(handler=handler, max_in_flight=2):
         t1 = asyncio.create_task(mission.drop(0.095, connect=endpoint))
@@ -94,8 +124,11 @@ async def test_in_flight_bound() -> None:
         t3 = asyncio.create_task(mission.drop(0.05, connect=endpoint))
         await asyncio.sleep(0.3)
         assert server.in_flight == 2
-        busy = await mission.status(connect=endpoint, timeout_s=3)
+        busy = await mission.status(connect=endpoint, timeout_s=0.4)  # retried, still full
         assert (busy.accepted, busy.code) == (False, ReplyCode.BUSY)
+        later = await mission.status(connect=endpoint, timeout_s=5)  # retried until a slot frees
+        assert later.ok
+        assert t1.done()
         assert (await t1).ok
         assert (await t3).ok
         assert (await mission.status(connect=endpoint)).ok
