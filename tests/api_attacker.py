@@ -29,7 +29,7 @@ def hostile_payloads(cmd: str) -> dict[str, bytes]:
     forged = sign_request({"v": 1, "cmd": cmd, "vehicle": "drone1"}, secrets.token_hex(16).encode())
     return {
         "nested_array": b"[" * 2000 + b"]" * 2000,  # 4000 B: RecursionError in json.loads
-        "nested_object": b"{\"a\":" * 600 + b"1" + b"}" * 600,
+        "nested_object": b'{"a":' * 600 + b"1" + b"}" * 600,
         "nested_in_body": json.dumps(
             {"v": 1, "cmd": cmd, "x": json.loads("[" * 900 + "]" * 900)}
         ).encode(),
