@@ -229,8 +229,8 @@ class DebugConfig(_Model):
     """Test hooks; all off by default and never needed in flight."""
 
     #: Serve ``companion/<vehicle>/debug_stall`` (``{"v": 1, "cmd": "debug_stall",
-    #: "duration_s": S}``, signed like every command when the daemon has a token), which
-    #: blocks the control loop for S seconds so the watchdog stall can be tested.
+    #: "duration_s": S}``), which blocks the control loop for S seconds so the watchdog stall
+    #: can be tested. Served only with a token (``auth.token_file``), to signed requests.
     allow_stall: bool = False
 
 

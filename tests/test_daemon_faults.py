@@ -12,6 +12,7 @@ in the autopilot holding (1 s dropout, 3 s link cut, watchdog stall), each follo
 
 from __future__ import annotations
 
+import secrets
 import socket
 import tempfile
 import threading
@@ -84,7 +85,10 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[FaultFlight]:
     try:
         with (
             running_sitl(plant=plant) as sitl,
-            running_daemon(sitl, tmp / "daemon", extra=extra, env=env) as d,
+            # debug_stall is served only to signed requests: the daemon gets a token
+            running_daemon(
+                sitl, tmp / "daemon", extra=extra, env=env, token=secrets.token_hex(16).encode()
+            ) as d,
         ):
             yield FaultFlight(d, notify)
     finally:

@@ -70,6 +70,10 @@ class Flight:
         return read_flight_log(files[-1])
 
 
+#: The flights here are on loopback, as a developer runs them: no token.
+_AUTH_OFF = "[auth]\nrequired = false\n"
+
+
 def _start_daemon(sitl: SitlHandle, tmp: Path, *, mode: str, extra: str = "") -> Flight:
     listen = f"tcp/127.0.0.1:{free_tcp_port()}"
     cfg = tmp / "daemon.toml"
@@ -78,7 +82,8 @@ def _start_daemon(sitl: SitlHandle, tmp: Path, *, mode: str, extra: str = "") ->
         f'[zenoh]\nconnect = ["{sitl.zenoh_endpoint}"]\nlisten = ["{listen}"]\n'
         f'[control]\nmode = "{mode}"\n[log]\ndirectory = "{tmp / "logs"}"\n'
         f'[state]\ndirectory = "{tmp / "state"}"\n'
-        f"[payload]\nassume_attached_on_start = true\n{extra}"
+        f"[payload]\nassume_attached_on_start = true\n{_AUTH_OFF if '[auth]' not in extra else ''}"
+        f"{extra}"
     )
     err = tmp / "daemon-stderr.log"
     env = {**os.environ, "PYTHONPATH": str(REPO)}

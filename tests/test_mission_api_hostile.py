@@ -241,7 +241,7 @@ async def test_request_id_never_logged_raw(caplog: pytest.LogCaptureFixture) -> 
 
 async def test_status_and_debug_stall_need_the_token() -> None:
     """With a token, status and debug_stall are refused unsigned; debug_stall is served only
-    when enabled, and signed it calls the stall hook."""
+    when enabled and with a token, and signed it calls the stall hook."""
     stalls: list[float] = []
     auth = RequestAuthenticator(TOKEN, vehicle="drone1")
     async for endpoint, server, _ in _server(authenticator=auth, debug_stall=stalls.append):
@@ -259,6 +259,9 @@ async def test_status_and_debug_stall_need_the_token() -> None:
         assert st.code == ReplyCode.UNAUTHENTICATED
     async for _, server, _ in _server(authenticator=auth):
         assert "debug_stall" not in server.keys
+    with pytest.raises(ValueError, match="authenticator"):  # never served unsigned
+        MissionApiServer(session=None, vehicle="drone1", handler=FakeHandler(),  # type: ignore[arg-type]
+                         debug_stall=stalls.append)  # fmt: skip
 
 
 async def test_unauthenticated_warning_repeats(caplog: pytest.LogCaptureFixture) -> None:

@@ -205,7 +205,8 @@ class MissionApiServer(AsyncResource):
     :param rate_per_key_hz: sustained requests per second per command key;
         ``burst_per_key``: bucket size; beyond, ``rate_limited``.
     :param debug_stall: serve ``debug_stall`` (test hook), calling it on the loop with the
-        stall duration, s.
+        stall duration, s; only with an ``authenticator`` (a hook that stops the control loop
+        is never open to unsigned requests).
     """
 
     def __init__(
@@ -224,6 +225,8 @@ class MissionApiServer(AsyncResource):
     ) -> None:
         self._session = session
         self._vehicle = vehicle
+        if debug_stall is not None and authenticator is None:
+            raise ValueError("debug_stall is served only with an authenticator")
         commands = SERVED_COMMANDS + (("debug_stall",) if debug_stall is not None else ())
         self._keys = {cmd: mission_key(vehicle, cmd) for cmd in commands}
         self._handler = handler

@@ -245,6 +245,10 @@ class CompanionService(AsyncResource):
             log_path=self.log_path,
             preflight_findings=findings,
         )
+        # A hook that stops the control loop is served only when enabled *and* signed.
+        stall_served = cfg.debug.allow_stall and authenticator is not None
+        if cfg.debug.allow_stall and not stall_served:
+            log.error("debug.allow_stall needs a token (auth.token_file): debug_stall not served")
         api = await st.enter_async_context(
             MissionApiServer(
                 session=session,
@@ -254,12 +258,12 @@ class CompanionService(AsyncResource):
                 max_in_flight=cfg.api.max_in_flight,
                 rate_per_key_hz=cfg.api.rate_per_key_hz,
                 burst_per_key=cfg.api.burst_per_key,
-                debug_stall=control.request_stall if cfg.debug.allow_stall else None,
+                debug_stall=control.request_stall if stall_served else None,
                 unauthenticated_warning_period_s=cfg.auth.unauthenticated_warning_period_s,
             )
         )
         self._watch(api.serving, "mission API")
-        if cfg.debug.allow_stall:
+        if stall_served:
             log.warning("debug.allow_stall: serving debug_stall (test hook, not for flight)")
         log.info("companion daemon up: vehicle %s, mode %s", cfg.vehicle.name, cfg.control.mode)
 

@@ -39,8 +39,7 @@ verified: the reply's MAC binds it to that request (``companion.wire.signing.sig
 and the mission client checks it and the echoed ``request_id``.
 
 ``debug_stall`` (``{"v": 1, "cmd": "debug_stall", "duration_s": S}``, 0 < S ≤ 30) is a test
-hook served only with ``debug.allow_stall`` and, like every command, authenticated when the
-daemon has a token.
+hook served only with ``debug.allow_stall`` and a token, to signed requests.
 
 >>> validate_request("drop", {"v": 1, "cmd": "drop", "mass_kg": 0.095}).dob is None
 True
