@@ -13,8 +13,9 @@ the SITL, a free mission-API listen port, logs in ``<tmp>/logs``, state in ``<tm
 plus ``extra`` TOML appended verbatim. Its stderr goes to ``<tmp>/daemon-stderr.log``.
 
 Authentication: with ``token`` the daemon gets it as ``<tmp>/mission.token`` (mode 0600,
-``[auth] token_file``), :meth:`DaemonHandle.mission` passes ``--token-file`` and
-:meth:`DaemonHandle.status` / :meth:`DaemonHandle.query` sign (``sign=False`` for a raw body).
+``[auth] token_file``, plus ``auth_toml`` lines in that table), :meth:`DaemonHandle.mission`
+passes ``--token-file`` and :meth:`DaemonHandle.status` / :meth:`DaemonHandle.query` sign
+(``sign=False`` for a raw body).
 Without a token (and no ``[auth]`` table in ``extra``) the config says ``[auth] required =
 false``, as a developer on loopback would.
 """
@@ -155,7 +156,13 @@ class DaemonHandle:
 
 
 def _config_text(
-    sitl: SitlHandle, tmp: Path, listen: str, mode: str, extra: str, token: bytes | None
+    sitl: SitlHandle,
+    tmp: Path,
+    listen: str,
+    mode: str,
+    extra: str,
+    token: bytes | None,
+    auth_toml: str = "",
 ) -> str:
     if token is not None:
         token_file = tmp / "mission.token"
@@ -163,7 +170,7 @@ def _config_text(
         fd = os.open(token_file, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
         os.write(fd, token + b"\n")
         os.close(fd)
-        extra = f'[auth]\ntoken_file = "{token_file}"\n{extra}'
+        extra = f'[auth]\ntoken_file = "{token_file}"\n{auth_toml}{extra}'
     elif "[auth]" not in extra:
         extra = f"[auth]\nrequired = false\n{extra}"
     return (
@@ -184,13 +191,14 @@ def start_daemon(
     ready_timeout_s: float = 30.0,
     token: bytes | None = None,
     argv: list[str] | None = None,
+    auth_toml: str = "",
 ) -> DaemonHandle:
     """Start ``python -m companion run`` (or ``argv`` + ``--config FILE``) and wait for its
     ``companion ready`` line."""
     tmp.mkdir(parents=True, exist_ok=True)
     listen = f"tcp/127.0.0.1:{free_tcp_port()}"
     cfg = tmp / "daemon.toml"
-    cfg.write_text(_config_text(sitl, tmp, listen, mode, extra, token), encoding="utf-8")
+    cfg.write_text(_config_text(sitl, tmp, listen, mode, extra, token, auth_toml), encoding="utf-8")
     err = tmp / "daemon-stderr.log"
     penv = {**os.environ, "PYTHONPATH": str(REPO), **(env or {})}
     with err.open("a", encoding="utf-8") as err_fh:
@@ -226,9 +234,12 @@ def running_daemon(
     env: Mapping[str, str] | None = None,
     token: bytes | None = None,
     argv: list[str] | None = None,
+    auth_toml: str = "",
 ) -> Iterator[DaemonHandle]:
     """:func:`start_daemon`, killed (if still running) and its zenoh session closed on exit."""
-    d = start_daemon(sitl, tmp, mode=mode, extra=extra, env=env, token=token, argv=argv)
+    d = start_daemon(
+        sitl, tmp, mode=mode, extra=extra, env=env, token=token, argv=argv, auth_toml=auth_toml
+    )
     try:
         yield d
     finally:

@@ -145,14 +145,17 @@ def test_hostile_requests_answered_api_keeps_serving(secured: DaemonHandle) -> N
 @pytest.mark.slow
 def test_replay_refused_after_fast_restart(tmp_path: Path) -> None:
     """A signed request accepted just before the daemon is killed is refused as a replay
-    (nonce) by the restarted daemon: the nonce cache is persisted in the state directory."""
+    (nonce) by the restarted daemon: the nonce cache is persisted in the state directory.
+    (A 60 s skew window keeps the timestamp valid across a slow restart, so only the nonce
+    cache can refuse it.)"""
     token = secrets.token_hex(16).encode()
+    skew = "max_skew_s = 60.0\n"
     with running_sitl() as sitl:
-        with running_daemon(sitl, tmp_path / "d", token=token) as d:
+        with running_daemon(sitl, tmp_path / "d", token=token, auth_toml=skew) as d:
             signed = sign_request({"v": 1, "cmd": "status"}, token, vehicle="drone1")
             assert d.query("status", signed)["accepted"]
             d.sigkill()
-        with running_daemon(sitl, tmp_path / "d", token=token) as d2:
+        with running_daemon(sitl, tmp_path / "d", token=token, auth_toml=skew) as d2:
             r = d2.query("status", signed)
             assert (r["code"], r["error"]) == ("replayed", "not authenticated: nonce already seen")
             assert d2.status()["accepted"]  # a fresh signed request passes
