@@ -14,7 +14,9 @@ Common options (after the command): ``--json`` prints the reply object as one JS
 ``--timeout S``.
 
 Exit status: 0 the command was accepted and completed; 1 refused or not completed;
-3 no reply (timeout, no daemon) or a client-side error; 2 usage error (argparse).
+3 no reply (timeout, no daemon, no reply bound to this request: ``unverified_reply``) or a
+client-side error; 2 usage error (argparse). A daemon with a token answers nothing but a
+refusal without ``--token-file``, ``status`` included.
 
 A mass that is not a number (``python -m mission drop heavy``) is sent as a JSON string, so
 the daemon refuses it (``invalid_mass``) like any other bad input.
