@@ -274,10 +274,14 @@ class MissionApiServer(AsyncResource):
         self._worker = threading.Thread(target=self._intake_thread, name="mission_api", daemon=True)
         self._worker.start()
         self._open = True
-        for cmd, key in self._keys.items():
-            self._queryables.append(
-                self._session.declare_queryable(key, self._callback(cmd), complete=True)
-            )
+        try:
+            for cmd, key in self._keys.items():
+                self._queryables.append(
+                    self._session.declare_queryable(key, self._callback(cmd), complete=True)
+                )
+        except BaseException:
+            await self.aclose()
+            raise
         _log.info("mission API serving %s", ", ".join(self._keys.values()))
         if self._authenticator is None and self._warn_period_s is None:
             _log.warning("mission API unauthenticated: anyone who reaches it can fly the vehicle")
