@@ -12,6 +12,7 @@ in the autopilot holding (1 s dropout, 3 s link cut, watchdog stall), each follo
 
 from __future__ import annotations
 
+import secrets
 import socket
 import tempfile
 import threading
@@ -89,7 +90,10 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[FaultFlight]:
     try:
         with (
             running_sitl(plant=plant) as sitl,
-            running_daemon(sitl, tmp / "daemon", extra=extra, env=env) as d,
+            # debug_stall is served only to signed requests: the daemon gets a token
+            running_daemon(
+                sitl, tmp / "daemon", extra=extra, env=env, token=secrets.token_hex(16).encode()
+            ) as d,
         ):
             yield FaultFlight(d, notify)
     finally:
@@ -256,7 +260,7 @@ def test_faults_watchdog_stall(flight: FaultFlight) -> None:
     keeps re-sending the last setpoint at 20 Hz, so the autopilot stays in offboard (its
     offboard-loss timer is fed); the vehicle stays airborne and the loop takes over again."""
     d = _hovering_in_offboard(flight.d)
-    r = d.query("debug_stall", {"duration_s": 1.5})
+    r = d.query("debug_stall", {"v": 1, "cmd": "debug_stall", "duration_s": 1.5})
     assert r["accepted"], r
     t0 = time.monotonic()
     time.sleep(3.0)

@@ -160,11 +160,12 @@ async def test_mission_api_takeoff_land_status(daemon: Daemon) -> None:
         (0.0, ReplyCode.INVALID_MASS),
         (None, ReplyCode.INVALID_MASS),
         (True, ReplyCode.INVALID_MASS),
-        (0.5, ReplyCode.MASS_OVER_CAPACITY),
     ],
 )
 async def test_mission_api_drop_bad_mass_refused(daemon: Daemon, mass: Any, code: str) -> None:
-    """Bad masses are refused with the right code and the payload stays attached."""
+    """Bad masses are refused by the server's schema check with the right code, before the
+    handler, and the payload stays attached. (The capacity check is the daemon's, not the
+    server's: tests/test_daemon_security.py asks a real daemon for 5 kg.)"""
     report = await mission.drop(mass, connect=daemon.connect, timeout_s=10)
     assert not report.accepted
     assert not report.completed
@@ -174,8 +175,7 @@ async def test_mission_api_drop_bad_mass_refused(daemon: Daemon, mass: Any, code
     status = await mission.status(connect=daemon.connect)
     assert status.payload_released is False
     # server-side refusals never reach the handler
-    reached = [c for c in daemon.handler.calls if c[0] == "drop"]
-    assert len(reached) == (1 if code == ReplyCode.MASS_OVER_CAPACITY else 0)
+    assert [c for c in daemon.handler.calls if c[0] == "drop"] == []
 
 
 async def test_mission_api_second_drop_refused(daemon: Daemon) -> None:
@@ -311,7 +311,8 @@ def _authenticator() -> Callable[[dict[str, Any]], str | None]:
 
 
 async def test_mission_api_auth_refuses_and_accepts() -> None:
-    """No token and a wrong token are refused before the handler; a valid one passes."""
+    """No token and a wrong token are refused before the handler, ``status`` included; a
+    valid one passes."""
     async for d in _serve(FakeHandler(), authenticator=_authenticator()):
         r = await mission.drop(0.095, connect=d.connect)
         assert r.code == ReplyCode.UNAUTHENTICATED
@@ -319,7 +320,10 @@ async def test_mission_api_auth_refuses_and_accepts() -> None:
         assert r.code == ReplyCode.BAD_TOKEN
         assert d.handler.calls == []
         assert not d.handler.released
-        assert (await mission.status(connect=d.connect)).ok  # status is not authenticated
+        status = await mission.status(connect=d.connect)  # status is authenticated too
+        assert (status.accepted, status.code) == (False, ReplyCode.UNAUTHENTICATED)
+        assert status.armed is None  # no vehicle state to an unauthenticated querier
+        assert (await mission.status(connect=d.connect, token=_TOKEN)).ok
         bad = await mission.drop(math.nan, connect=d.connect, token=_TOKEN)
         assert bad.code == ReplyCode.INVALID_MASS  # authenticated, then refused on the mass
         ok = await mission.drop(0.095, connect=d.connect, token=_TOKEN)
