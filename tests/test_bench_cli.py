@@ -48,8 +48,9 @@ def test_thread_cpu_s_sees_a_busy_named_thread() -> None:
         tids.append(threading.get_native_id())
         ready.set()
         go.wait()
-        t_end = time.perf_counter() + 0.3
-        while time.perf_counter() < t_end:
+        # 0.3 s of this thread's own CPU time (not wall time: a loaded machine shares it)
+        t_end = time.thread_time() + 0.3
+        while time.thread_time() < t_end:
             pass
         spun.set()
         leave.wait()  # stay alive until /proc has been read
@@ -66,11 +67,11 @@ def test_thread_cpu_s_sees_a_busy_named_thread() -> None:
     assert after[os.getpid()][0] == "main"
     name, cpu_s = after[tids[0]]
     assert name == "spinner"
-    assert 0.2 <= cpu_s - before[tids[0]][1] <= 0.45  # clock ticks are 10 ms
+    assert 0.28 <= cpu_s - before[tids[0]][1] <= 0.4  # clock ticks are 10 ms
     rows = threads_breakdown(before, after, window_s=1.0)
     spinner = next(r for r in rows if r["name"] == "spinner")
     assert spinner["threads"] == 1
-    assert 20.0 <= spinner["cpu_percent"] <= 45.0
+    assert 28.0 <= spinner["cpu_percent"] <= 40.0
     assert rows[0]["cpu_percent"] >= rows[-1]["cpu_percent"]  # busiest group first
 
 
