@@ -17,6 +17,7 @@ LAYERS: dict[str, int] = {
     "companion.wire": 0,
     "companion.tasks": 0,
     "companion.atomic": 0,
+    "companion.hashing": 0,
     "companion.control": 1,
     "companion.metrics": 1,
     "companion.flightlog": 1,

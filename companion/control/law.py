@@ -350,9 +350,20 @@ class ControlLaw:
 
     # ---------------------------------------------------------------- the per-sample step
     def step(
-        self, z_m: float, xy_m: tuple[float, float], t_s: float, *, seq: int | None = None
+        self,
+        z_m: float,
+        xy_m: tuple[float, float],
+        t_s: float,
+        *,
+        seq: int | None = None,
+        excitation: float = 0.0,
     ) -> ControlOutput:
         """One control sample from a mocap pose (z up, m; xy mocap frame, m; t_s seconds).
+
+        ``excitation`` (DOB-channel units) is added to the command after C, as a known input:
+        the DOB's Q sees it as part of the command (``u_a2 = u_a1 + r − d̂_a``), so the DOB
+        does not estimate the excitation as a disturbance and cancel it, while it goes on
+        rejecting the real one. ``u_a1`` stays C's output.
 
         ``seq`` is the pose's mocap frame counter. When frames were lost or superseded on the
         way (a gap in ``seq`` of up to one second), the hybrid learning signal skips the
@@ -380,14 +391,15 @@ class ControlLaw:
         else:
             u_a1 = self.z_ref_m
         self._last_u_a1 = u_a1
+        u_cmd = u_a1 + excitation
         if self.dob_mode == "none":
             d_o = d_l = d_a = 0.0
-            u_a2 = u_a1
+            u_a2 = u_cmd
             dob_limited = False
         else:
-            s: DobSample = self._dob.step(z_m - self._z_op, u_a1 - self._u_op)
+            s: DobSample = self._dob.step(z_m - self._z_op, u_cmd - self._u_op)
             d_o, d_l, d_a, dob_limited = s.d_hat_o, s.d_hat_l, s.d_hat_a, bool(s.limited)
-            u_a2 = u_a1 - d_a
+            u_a2 = u_cmd - d_a
         if dob_limited:
             limits.append("dob")
         yaw_rad = math.radians(self.yaw_deg)

@@ -36,6 +36,7 @@ __all__ = [
     "RecursiveLeastSquares",
     "arx_regressors",
     "fit_arx",
+    "fit_arx_segments",
     "nrmse",
     "select_order",
     "vaf",
@@ -130,6 +131,22 @@ def fit_arx(
     """Fit an ARX model by RLS over the record (forgetting λ in (0, 1])."""
     Phi, target = arx_regressors(u, y, na, nb, nk)
     rls = RecursiveLeastSquares(n_params=na + nb, forgetting=forgetting)
+    for phi, t in zip(Phi, target, strict=True):
+        rls.update(phi, float(t))
+    return ArxModel(a=rls.theta[:na].copy(), b=rls.theta[na:].copy(), nk=nk)
+
+
+def fit_arx_segments(
+    segments: Sequence[tuple[ArrayLike, ArrayLike]], na: int, nb: int, nk: int
+) -> ArxModel:
+    """Fit one ARX model to several records ``(u, y)`` (e.g. flights): the regressor rows of
+    each record are built within it (no row spans two records) and fitted together by RLS."""
+    rows = [arx_regressors(u, y, na, nb, nk) for u, y in segments]
+    if not rows:
+        raise ValueError("no records")
+    Phi = np.vstack([r[0] for r in rows])
+    target = np.concatenate([r[1] for r in rows])
+    rls = RecursiveLeastSquares(n_params=na + nb)
     for phi, t in zip(Phi, target, strict=True):
         rls.update(phi, float(t))
     return ArxModel(a=rls.theta[:na].copy(), b=rls.theta[na:].copy(), nk=nk)

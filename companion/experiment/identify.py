@@ -34,8 +34,9 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -44,9 +45,11 @@ from scipy import signal
 from companion.config import CompanionConfig
 from companion.control.baseline import AltitudeController, AltitudeGains
 from companion.control.design import TfCoeffs, design_for_mode
+from companion.control.excitation import ExcitationConfig, excitation_signal
 from companion.control.law import ControlLaw
 from companion.control.lti import DiscreteTF
-from companion.control.rls import ArxModel, fit_arx, vaf
+from companion.control.rls import ArxModel, fit_arx_segments, vaf
+from companion.errors import DesignError
 from companion.flight.sequencer import Phase
 from companion.flight.sim import SimFlight
 from companion.flight.vehicle import Frame
@@ -82,25 +85,6 @@ DEFAULT_ORDERS: tuple[tuple[int, int, int], ...] = (
     (3, 3, 1),
     (3, 3, 2),
 )
-
-
-@dataclass(frozen=True, slots=True)
-class ExcitationConfig:
-    """Excitation flight. signal: ``prbs`` or ``chirp``. amplitude: DOB-channel units (thrust
-    deviation, normalised; or m in position mode); ``None`` = 0.03 thrust / 0.05 m.
-    duration_s: excitation length, s. prbs_max_hold: samples. chirp_f0_hz, chirp_f1_hz: Hz.
-    takeoff_s: s before the control law takes over. lead_s: hover before the excitation, s."""
-
-    signal: Literal["prbs", "chirp"] = "prbs"
-    amplitude: float | None = None
-    duration_s: float = 60.0
-    prbs_max_hold: int = 30
-    chirp_f0_hz: float = 0.05
-    chirp_f1_hz: float = 8.0
-    takeoff_s: float = 6.0
-    lead_s: float = 3.0
-    hover_alt_m: float = 1.0
-    seed: int = 0
 
 
 @dataclass(slots=True)
@@ -156,10 +140,13 @@ class Identification:
     mode: ActuationMode
     dt_s: float
     notes: list[str] = field(default_factory=list)
+    #: The nominal DOB loop (P = P̂, this mode's Q, M the stable inverse) is stable.
+    dob_loop_stable: bool = True
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready summary (the report's ``design.identification``)."""
         return {
+            "dob_loop_stable": self.dob_loop_stable,
             "P_hat": self.p_hat.to_json(),
             "order": {"na": self.order[0], "nb": self.order[1], "nk": self.order[2]},
             "holdout_vaf_percent": self.vaf_percent,
@@ -168,26 +155,6 @@ class Identification:
             "sample_time_s": self.dt_s,
             "notes": list(self.notes),
         }
-
-
-def excitation_signal(cfg: ExcitationConfig, mode: ActuationMode, dt_s: float) -> FloatArray:
-    """The excitation r(k), DOB-channel units, ``round(duration_s/dt_s)`` samples."""
-    n = round(cfg.duration_s / dt_s)
-    amp = cfg.amplitude if cfg.amplitude is not None else (0.03 if mode == "thrust" else 0.05)
-    if cfg.signal == "chirp":
-        t = np.arange(n) * dt_s
-        return np.asarray(
-            amp * signal.chirp(t, cfg.chirp_f0_hz, t[-1], cfg.chirp_f1_hz, method="logarithmic"),
-            dtype=float,
-        )
-    rng = np.random.default_rng(cfg.seed)
-    out = np.empty(n)
-    k = 0
-    while k < n:
-        hold = int(rng.integers(1, cfg.prbs_max_hold + 1))
-        out[k : k + hold] = amp * (1.0 if rng.random() < 0.5 else -1.0)
-        k += hold
-    return out
 
 
 def fly_excitation(
@@ -326,24 +293,41 @@ def _mirror_stable(a: FloatArray) -> FloatArray:
 
 
 def _fit_sm(
-    u: FloatArray,
-    z: FloatArray,
+    segments: list[tuple[FloatArray, FloatArray]],
     order: tuple[int, int, int],
     prefilter_hz: float,
     iterations: int,
     dt_s: float,
 ) -> ArxModel:
+    """Steiglitz–McBride pre-filtered ARX over one or more records (u, z): each segment is
+    filtered on its own and the regressor rows of all segments are stacked."""
     bf, af = signal.butter(2, prefilter_hz * 2.0 * dt_s)
     na, nb, nk = order
-    m = fit_arx(signal.lfilter(bf, af, u), signal.lfilter(bf, af, z), na, nb, nk)
+
+    def fit(den: FloatArray) -> ArxModel:
+        return fit_arx_segments(
+            [(signal.lfilter(bf, den, u), signal.lfilter(bf, den, z)) for u, z in segments],
+            na,
+            nb,
+            nk,
+        )
+
+    m = fit(np.asarray(af, dtype=float))
     for _ in range(iterations):
-        den = np.convolve(af, _mirror_stable(np.r_[1.0, m.a]))
-        m = fit_arx(signal.lfilter(bf, den, u), signal.lfilter(bf, den, z), na, nb, nk)
+        m = fit(np.asarray(np.convolve(af, _mirror_stable(np.r_[1.0, m.a])), dtype=float))
     return m
 
 
+def _drive(rec: ExcitationRecord) -> FloatArray:
+    """What drives the validation simulation besides the model's own feedback: thrust mode
+    ``u − u_a1`` (the excitation, minus the DOB's estimate when a DOB ran: everything but C's
+    output), position mode the applied setpoint ``u`` (the autopilot's loop is inside P)."""
+    d = rec.u - rec.u_a1 if rec.mode == "thrust" else rec.u
+    return np.asarray(d - d.mean(), dtype=float)
+
+
 def identify(
-    rec: ExcitationRecord,
+    records: ExcitationRecord | Sequence[ExcitationRecord],
     *,
     orders: tuple[tuple[int, int, int], ...] = DEFAULT_ORDERS,
     holdout_fraction: float = 0.3,
@@ -354,83 +338,109 @@ def identify(
     max_pole_radius: float = 1.005,
     companion: CompanionConfig | None = None,
 ) -> Identification:
-    """Fit and select P̂ from an excitation record (module docstring).
+    """Fit and select P̂ from one or more excitation records of one mode (module docstring).
 
-    Each fitted candidate is reduced by cancelling pole/zero pairs closer than ``cancel_tol``
-    (the pre-filtered fit tends to add a cancelling pair near z = 1 for the slow drift of the
-    hover) and rejected if a pole lies outside ``|z| ≤ max_pole_radius`` (a marginal
-    integrator is physical, a clearly unstable pole is not). Model size for the tie-break is
-    the reduced order.
+    Each record is split: its first ``1 − holdout_fraction`` is fitted (all records' rows
+    together), its tail validated; a candidate's VAF is the sample-weighted mean over the
+    records' tails. Each fitted candidate is reduced by cancelling pole/zero pairs closer
+    than ``cancel_tol`` (the pre-filtered fit tends to add a cancelling pair near z = 1 for
+    the slow drift of the hover) and rejected if a pole lies outside ``|z| ≤ max_pole_radius``
+    (a marginal integrator is physical, a clearly unstable pole is not). Only candidates whose
+    nominal DOB loop is stable compete (if none is, the best is kept with a note, and the
+    design checks report it); among them the parsimony rule of the module docstring picks.
+    Model size for the tie-break is the reduced order.
     """
-    u = rec.u - rec.u.mean()
-    z = rec.z_m - rec.z_m.mean()
-    split = round(u.size * (1.0 - holdout_fraction))
-    c = baseline_lti(rec.mode, rec.hover_thrust, rec.dt_s, companion)
-    drive = rec.r if rec.mode == "thrust" else u
+    recs = [records] if isinstance(records, ExcitationRecord) else list(records)
+    if not recs:
+        raise ValueError("no excitation record")
+    rec = recs[0]
+    for other in recs[1:]:
+        if other.mode != rec.mode or abs(other.dt_s - rec.dt_s) > 1e-9:
+            raise ValueError(
+                f"records of different modes or sample times ({rec.mode}/{rec.dt_s:g} s, "
+                f"{other.mode}/{other.dt_s:g} s) cannot be identified together"
+            )
+    hover = float(np.mean([r.hover_thrust for r in recs]))
+    train: list[tuple[FloatArray, FloatArray]] = []
+    tails: list[tuple[FloatArray, FloatArray, int]] = []  # (drive, z, split) per record
+    for r in recs:
+        u = r.u - r.u.mean()
+        z = r.z_m - r.z_m.mean()
+        split = round(u.size * (1.0 - holdout_fraction))
+        train.append((u[:split], z[:split]))
+        tails.append((_drive(r), z, split))
+    n_tail = sum(z.size - split for _, z, split in tails)
+    c = baseline_lti(rec.mode, hover, rec.dt_s, companion)
+    q = design_q(rec.mode, hover, rec.dt_s, companion)
     scores: dict[tuple[int, int, int], float] = {}
     tfs: dict[tuple[int, int, int], DiscreteTF] = {}
+    stable: dict[tuple[int, int, int], bool] = {}
     for order in orders:
         try:
-            model = _fit_sm(u[:split], z[:split], order, prefilter_hz, sm_iterations, rec.dt_s)
+            model = _fit_sm(train, order, prefilter_hz, sm_iterations, rec.dt_s)
             tf = model.to_tf(rec.dt_s).minreal(cancel_tol)
             if np.any(np.abs(tf.poles()) > max_pole_radius):
                 _LOG.debug("order %s rejected: poles %s", order, tf.poles())
                 continue
+            score = 0.0
             with np.errstate(all="ignore"):
-                sim = closed_loop_response(tf, c, drive)
-                score = vaf(z[split:], sim[split:])
-        except (ValueError, np.linalg.LinAlgError) as exc:
+                for drive, z, split in tails:
+                    sim = closed_loop_response(tf, c, drive)
+                    score += vaf(z[split:], sim[split:]) * (z.size - split) / n_tail
+            stable[order] = dob_loop_stable(tf, c, q)
+        except (ValueError, np.linalg.LinAlgError, DesignError) as exc:
             _LOG.debug("order %s failed: %s", order, exc)
             continue
         scores[order] = score if math.isfinite(score) else -math.inf
         tfs[order] = tf
     if not scores:
         raise RuntimeError("no ARX candidate could be fitted")
-    top = max(scores.values())
 
     def size(o: tuple[int, int, int]) -> int:
         return int(tfs[o].den.size - 1 + np.flatnonzero(tfs[o].num).size)
 
+    usable = {o: v for o, v in scores.items() if stable[o]}
+    pool = usable or scores
+    top = max(pool.values())
     tied = sorted(
-        (o for o, s in scores.items() if s >= top - vaf_tolerance), key=lambda o: (size(o), o)
+        (o for o, v in pool.items() if v >= top - vaf_tolerance), key=lambda o: (size(o), o)
     )
-    q = design_q(rec.mode, rec.hover_thrust, rec.dt_s, companion)
-    usable = [o for o in tied if dob_loop_stable(tfs[o], c, q)]
-    if usable:
-        best = usable[0]
-        skipped = tied[: tied.index(best)]
-    else:  # kept, and the design step's checks report the unstable DOB loop
-        best, skipped = tied[0], []
-        _LOG.warning("no candidate within the VAF tolerance gives a stable nominal DOB loop")
+    best = tied[0]
+    skipped = sorted((o for o, v in scores.items() if not stable[o] and v > scores[best]))
+    if not usable:
+        _LOG.warning("no ARX candidate gives a stable nominal DOB loop")
     tf = tfs[best]
     num, den = np.asarray(tf.num, dtype=float), np.asarray(tf.den, dtype=float)
     width = max(num.size, den.size)
     num = np.r_[np.zeros(width - num.size), num]
     den = np.r_[np.zeros(width - den.size), den]
     p_hat = TfCoeffs.of(num / den[0], den / den[0])
+    n_samples = sum(r.u.size for r in recs)
     notes = [
-        f"excitation: {rec.u.size} samples at {rec.dt_s:g} s, DOB off, mode {rec.mode}",
+        f"excitation: {len(recs)} record(s), {n_samples} samples at {rec.dt_s:g} s, mode "
+        f"{rec.mode}",
         f"Steiglitz–McBride pre-filtered ARX by RLS ({sm_iterations} iterations, "
         f"{prefilter_hz:g} Hz Butterworth pre-filter)",
-        f"held-out closed-loop VAF on the last {100 * holdout_fraction:.0f} % of the record",
+        f"held-out closed-loop VAF on the last {100 * holdout_fraction:.0f} % of each record",
         f"P̂ poles {np.round(tf.poles(), 4).tolist()}, zeros {np.round(tf.zeros(), 4).tolist()}",
-        f"order: the smallest within {vaf_tolerance:g} VAF points of the best whose nominal "
-        "DOB loop (this mode's Q, stable inverse) is stable",
+        f"order: the smallest within {vaf_tolerance:g} VAF points of the best among the "
+        "candidates whose nominal DOB loop (this mode's Q, stable inverse) is stable",
         *(
-            f"order {o} skipped: its nominal DOB loop is unstable (zeros "
-            f"{np.round(tfs[o].zeros(), 4).tolist()})"
+            f"order {o} (VAF {scores[o]:.2f} %) skipped: its nominal DOB loop is unstable "
+            f"(zeros {np.round(tfs[o].zeros(), 4).tolist()})"
             for o in skipped
         ),
     ]
     if not usable:
-        notes.append("no candidate within the tolerance gives a stable nominal DOB loop")
+        notes.append("no candidate gives a stable nominal DOB loop")
     _LOG.info("identified P̂ order (na, nb, nk) = %s, held-out VAF %.2f %%", best, scores[best])
     return Identification(
         p_hat=p_hat,
         order=best,
-        holdout_vaf={f"{o[0]},{o[1]},{o[2]}": s for o, s in scores.items()},
+        holdout_vaf={f"{o[0]},{o[1]},{o[2]}": v for o, v in scores.items()},
         vaf_percent=scores[best],
         mode=rec.mode,
         dt_s=rec.dt_s,
         notes=notes,
+        dob_loop_stable=bool(stable[best]),
     )

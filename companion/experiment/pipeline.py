@@ -215,8 +215,12 @@ def run_experiment(
     )
     weights = s4.path / "predictor.npz"
 
-    # 5. learning signals
-    hybrid_methods = list(cfg.methods)
+    # 5. learning signals, for the methods whose learning filter could be designed (a method
+    # that failed is reported as failed in its cases; the others go on)
+    failed: dict[str, str] = dict(s2.result.get("failed_methods", {}))
+    hybrid_methods = [m for m in cfg.methods if m not in failed]
+    for meth, err in failed.items():
+        say(f"[2] design: learning filter {meth!r} failed ({err[:120]}); its cases are skipped")
     s5 = steps.run(
         "signals",
         {
@@ -288,12 +292,13 @@ def run_experiment(
     steps.times.append({"step": f"flights_{cfg.stack}", "time_s": round(dt6, 3), "reused": False})
     say(f"[6] flights: done in {dt6:.1f} s")
 
-    case_json = [r.to_json() for r in results]
+    case_json = [r.to_json() for r in results] + failed_cases(cfg.masses, failed)
     report: dict[str, Any] = {
         "schema_version": SCHEMA_VERSION,
         "stack": cfg.stack,
         "default_method": cfg.default_method,
         "methods": hybrid_methods,
+        "failed_methods": failed,
         "mode": cfg.mode,
         "autopilot": cfg.autopilot if cfg.stack == "full" else "px4",
         "vehicle": "px4-sih" if cfg.stack == "px4" else "builtin",
@@ -317,7 +322,9 @@ def run_experiment(
     report["predictor"]["heldout_relative_error"] = _heldout_error(
         results, signals, design, cfg.default_method
     )
-    if cfg.trials > 0:
+    if cfg.trials > 0 and cfg.default_method in failed:
+        report["montecarlo"] = {"skipped": f"the default method {cfg.default_method!r} failed"}
+    elif cfg.trials > 0:
         from companion.experiment.montecarlo import run_trials
 
         t7 = time.monotonic()
@@ -358,6 +365,26 @@ def run_experiment(
     return report
 
 
+def failed_cases(masses: list[float], failed: dict[str, str]) -> list[dict[str, Any]]:
+    """The report's ``cases`` entries of the hybrid cases whose method failed in the design
+    step: no flight, ``failed`` true and the method's error."""
+    return [
+        {
+            "mass_kg": m,
+            "dob": "hybrid",
+            "method": meth,
+            "failed": True,
+            "error": err,
+            "l2_m": None,
+            "max_dev_m": None,
+            "ss_err_m": None,
+            "log": None,
+        }
+        for m in masses
+        for meth, err in failed.items()
+    ]
+
+
 def _notes(cfg: ExperimentConfig) -> list[str]:
     dob = (
         "the DOB of each case runs from offboard entry through the hover and the drop (the "
@@ -386,7 +413,7 @@ def _checks(cases: list[dict[str, Any]], default_method: str) -> dict[str, Any]:
         get = {(c["dob"], c["method"]): c for c in cases if c["mass_kg"] == m}
         none, std = get.get(("none", None)), get.get(("standard", None))
         hyb = get.get(("hybrid", default_method))
-        if not (none and std and hyb):
+        if not (none and std and hyb) or hyb.get("failed"):
             continue
         out[f"{m:.3f}"] = {
             "hybrid_lt_standard_lt_none_l2": hyb["l2_m"] < std["l2_m"] < none["l2_m"],

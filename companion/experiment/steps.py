@@ -41,6 +41,7 @@ from companion.control.design import (
 from companion.control.dob import stable_inverse
 from companion.control.learning import LearningDesign
 from companion.control.lti import DiscreteSS, DiscreteTF
+from companion.errors import DesignError
 from companion.experiment.artefacts import file_sha256
 from companion.experiment.identify import baseline_lti, design_q
 from companion.wire.mission import ActuationMode, DobSetting
@@ -116,9 +117,18 @@ def design_step(
     checks = check_design(p_tf, c, inv.m, inv.q, inverse_actions=inv.actions)
     filters: dict[str, FloatArray] = {}
     learning: dict[str, Any] = {}
+    failed: dict[str, str] = {}
     for method in methods:
         sd = signal_design(design, hover_thrust=hover_thrust, companion=companion, method=method)
-        ld: LearningDesign = sd.learning
+        try:
+            ld: LearningDesign = sd.learning
+        except DesignError as exc:
+            # One method that has no solution for this plant (e.g. the H∞ controller
+            # reconstruction) is reported failed; the other methods go on.
+            _LOG.warning("learning filter %s failed: %s", method, exc)
+            failed[method] = str(exc)
+            learning[method] = {"method": method, "failed": True, "error": str(exc)}
+            continue
         learning[method] = _json_safe(ld.report())
         if ld.filter is not None:
             for name, mat in (
@@ -144,6 +154,7 @@ def design_step(
         "inverse_actions": list(inv.actions),
         "checks": _json_safe(checks.to_dict()),
         "learning_filters": learning,
+        "failed_methods": failed,
         "design_file": "design.json",
         "same_M_Q_for_standard_and_hybrid": True,
     }

@@ -57,10 +57,14 @@ def ratios(cases: list[dict[str, Any]], default_method: str) -> list[dict[str, A
         for meth in methods:
             hyb = _find(cases, m, "hybrid", meth)
             row: dict[str, Any] = {"mass_kg": m, "method": meth, "default": meth == default_method}
+            if hyb is not None and hyb.get("failed"):
+                row["failed"] = True
             for metric in ("l2_m", "max_dev_m"):
                 ps, pn, ph = (_paper(m, metric, d) for d in ("standard", "none", "hybrid"))
                 row[f"hybrid_over_standard_{metric}"] = (
-                    hyb[metric] / std[metric] if hyb and std and std[metric] > 0 else None
+                    hyb[metric] / std[metric]
+                    if hyb and hyb.get(metric) is not None and std and std[metric] > 0
+                    else None
                 )
                 row[f"standard_over_none_{metric}"] = (
                     std[metric] / none[metric] if std and none and none[metric] > 0 else None
@@ -78,7 +82,8 @@ def _f(x: Any, nd: int = 4) -> str:
 
 
 def _label(case: dict[str, Any]) -> str:
-    return str(case["dob"]) + (f" ({case['method']})" if case.get("method") else "")
+    label = str(case["dob"]) + (f" ({case['method']})" if case.get("method") else "")
+    return label + (" FAILED" if case.get("failed") else "")
 
 
 def _notes(report: dict[str, Any]) -> list[str]:
@@ -117,7 +122,7 @@ def _ratio_rows(report: dict[str, Any]) -> list[list[str]]:
         rows.append(
             [
                 f"{r['mass_kg']:.3f}",
-                r["method"] + (" *" if r["default"] else ""),
+                r["method"] + (" *" if r["default"] else "") + (" FAILED" if r.get("failed") else ""),
                 _f(r["hybrid_over_standard_l2_m"], 3),
                 _f(r["paper_hybrid_over_standard_l2_m"], 3),
                 _f(r["standard_over_none_l2_m"], 3),

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from enum import StrEnum
 from typing import Protocol
 
@@ -40,7 +40,7 @@ from companion.wire.frames import pose_to_ned
 from companion.wire.mission import DobSetting
 from companion.wire.pose import Pose
 
-__all__ = ["EngageInfo", "FlightSequencer", "Phase", "SampleRecorder"]
+__all__ = ["EngageInfo", "FlightSequencer", "InjectionStatus", "Phase", "SampleRecorder"]
 
 #: Setpoints stream this long (frame time, s) before offboard is requested.
 STREAM_BEFORE_OFFBOARD_S = 0.3
@@ -73,15 +73,42 @@ class SampleRecorder(Protocol):
         """A frame stepped through the law; ``commanded``: its setpoint was sent."""
         ...
 
+    def on_excitation(self, frame: Frame, u: float, z_m: float, r: float, u_a1: float) -> None:
+        """A frame with an injected excitation: applied command u (DOB channel), altitude z
+        (m), the excitation r and C's output u_a1 (DOB-channel units)."""
+        ...
+
 
 @dataclass(slots=True)
 class _Injection:
-    """An additive input r(k) on the DOB channel (identification excitation)."""
+    """An additive input r(k) on the DOB channel (identification excitation), stopped early
+    when the altitude leaves ``z_center_m ± max_excursion_m``."""
 
     r: NDArray[np.float64]
+    z_center_m: float
+    max_excursion_m: float
     k: int = 0
+    #: Largest |z − z_center_m| seen while injecting, m.
+    excursion_m: float = 0.0
+    #: Why the injection stopped before its end (``None``: it ran, or runs, to the end).
+    aborted: str | None = None
     #: Per injected sample: (applied command u, z m, r, u_a1), DOB-channel units.
     rows: list[tuple[float, float, float, float]] | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class InjectionStatus:
+    """Progress of an injection: samples injected of ``n``, the largest altitude excursion
+    from its centre (m), and why it stopped early (``None``: not stopped)."""
+
+    samples: int
+    n: int
+    excursion_m: float
+    aborted: str | None
+
+    @property
+    def done(self) -> bool:
+        return self.aborted is not None or self.samples >= self.n
 
 
 @dataclass(slots=True)
@@ -89,14 +116,6 @@ class _PendingRelease:
     d_l: NDArray[np.float64] | None
     dob: DobSetting
     on_release: Callable[[float], None] | None
-
-
-def _with_channel_offset(sp: Setpoint, offset: float) -> Setpoint:
-    """The setpoint with ``offset`` added on the DOB channel: normalised thrust (thrust mode)
-    or altitude, m up (position mode, ``z_ned = −z``)."""
-    if sp.mode == "thrust":
-        return replace(sp, thrust_norm=sp.thrust_norm + offset)
-    return replace(sp, z_ned_m=sp.z_ned_m - offset)
 
 
 def _yaw_deg(pose: Pose) -> float:
@@ -199,10 +218,34 @@ class FlightSequencer:
         pending, self._release = self._release, None
         return pending is not None
 
-    def inject(self, r: NDArray[np.float64]) -> None:
-        """Add ``r(k)`` to the command of the next ``len(r)`` frames (DOB-channel units),
-        after the law; each injected frame is recorded in :attr:`injected`."""
-        self._injection = _Injection(r=np.asarray(r, dtype=float).ravel(), rows=[])
+    def inject(self, r: NDArray[np.float64], *, max_excursion_m: float = math.inf) -> None:
+        """Add ``r(k)`` to the command of the next ``len(r)`` frames (DOB-channel units) as
+        the law's known excitation input (:meth:`ControlLaw.step`); each injected frame is
+        recorded in :attr:`injected` and reported to the recorder (``on_excitation``). The
+        injection stops (the rest of r dropped) at the first frame whose altitude is more
+        than ``max_excursion_m`` from the reference at the start."""
+        self._injection = _Injection(
+            r=np.asarray(r, dtype=float).ravel(),
+            z_center_m=self.law.z_ref_m,
+            max_excursion_m=float(max_excursion_m),
+            rows=[],
+        )
+
+    def stop_injection(self, reason: str) -> bool:
+        """Stop a running injection now (``reason`` is kept); ``True`` if one was running."""
+        inj = self._injection
+        if inj is None or inj.aborted is not None or inj.k >= inj.r.size:
+            return False
+        inj.aborted = reason
+        return True
+
+    @property
+    def injection(self) -> InjectionStatus | None:
+        """The last injection's progress (``None``: none was started)."""
+        inj = self._injection
+        if inj is None:
+            return None
+        return InjectionStatus(inj.k, int(inj.r.size), inj.excursion_m, inj.aborted)
 
     @property
     def injected(self) -> list[tuple[float, float, float, float]]:
@@ -214,7 +257,7 @@ class FlightSequencer:
     @property
     def injection_done(self) -> bool:
         inj = self._injection
-        return inj is not None and inj.k >= inj.r.size
+        return inj is not None and (inj.k >= inj.r.size or inj.aborted is not None)
 
     def disengage(self) -> None:
         """Stop commanding now (failsafe, lost link, land, shutdown, a failed entry): no
@@ -223,6 +266,7 @@ class FlightSequencer:
         is the caller's command."""
         self._release = None
         self._offboard_at_s = math.inf
+        self.stop_injection("control stopped")
         self.law.set_dob(DobSetting.NONE)
         self._set_phase(Phase.IDLE, self._last_t_s)
 
@@ -255,21 +299,35 @@ class FlightSequencer:
 
     def _control(self, frame: Frame, *, commanded: bool) -> ControlOutput:
         p = frame.pose
-        out = self.law.step(p.z_m, (p.x_m, p.y_m), frame.t_s, seq=p.seq)
-        sp = out.setpoint
         inj = self._injection
-        if inj is not None and inj.k < inj.r.size:
+        if inj is None or inj.aborted is not None or inj.k >= inj.r.size:
+            out = self.law.step(p.z_m, (p.x_m, p.y_m), frame.t_s, seq=p.seq)
+            if commanded:
+                self.vehicle.send_setpoint(out.setpoint)
+            if self.recorder is not None:
+                self.recorder.on_control(frame, out, commanded=commanded)
+            return out
+        excursion_m = abs(p.z_m - inj.z_center_m)
+        inj.excursion_m = max(inj.excursion_m, excursion_m)
+        r = 0.0
+        if excursion_m > inj.max_excursion_m:
+            inj.aborted = (
+                f"altitude excursion {excursion_m:.3f} m beyond {inj.max_excursion_m:g} m"
+            )
+        else:
             r = float(inj.r[inj.k])
             inj.k += 1
-            sp = _with_channel_offset(sp, r)
-            if inj.rows is not None:
-                inj.rows.append((out.dob.u_a2 + r, p.z_m, r, out.dob.u_a1))
+        out = self.law.step(p.z_m, (p.x_m, p.y_m), frame.t_s, seq=p.seq, excitation=r)
         if commanded:
-            self.vehicle.send_setpoint(sp)
+            self.vehicle.send_setpoint(out.setpoint)
         if self.recorder is not None:
-            self.recorder.on_control(
-                frame, out if sp is out.setpoint else replace(out, setpoint=sp), commanded=commanded
-            )
+            self.recorder.on_control(frame, out, commanded=commanded)
+        if inj.aborted is None:
+            row = (out.dob.u_a2, p.z_m, r, out.dob.u_a1)
+            if inj.rows is not None:
+                inj.rows.append(row)
+            if self.recorder is not None:
+                self.recorder.on_excitation(frame, *row)
         return out
 
     def _fire_release(self, t_s: float) -> None:

@@ -33,8 +33,8 @@ class _Writer(Protocol):
 class FlightRecorder:
     """Writes through ``writer`` (a :class:`~companion.flightlog.FlightLogWriter`, or the
     in-process flights' in-memory log); as the flight sequencer's recorder it logs
-    ``/setpoint`` (commanded frames only), ``/dob``, ``/pose`` and a ``limit`` event whenever a
-    limit starts or stops firing — the same topics and fields in the daemon and in-process."""
+    ``/setpoint`` (commanded frames only), ``/dob``, ``/pose``, ``/excitation`` (the frames of
+    an identification excitation) and a ``limit`` event whenever a limit starts or stops firing — the same topics and fields in the daemon and in-process."""
 
     def __init__(self, writer: _Writer) -> None:
         self.writer = writer
@@ -58,6 +58,14 @@ class FlightRecorder:
             self.writer.write("/setpoint", t, out.setpoint.to_log())
         self.writer.write("/dob", t, out.dob.to_log())
         self.log_limits(t, out)
+
+    def on_excitation(self, frame: _Frame, u: float, z_m: float, r: float, u_a1: float) -> None:
+        t = frame.t_s
+        self.writer.write(
+            "/excitation",
+            t,
+            {"t_s": t, "seq": frame.pose.seq, "r": r, "u": u, "z_m": z_m, "u_a1": u_a1},
+        )
 
     def log_limits(self, t_s: float, out: ControlOutput) -> None:
         """A ``limit`` event (``state`` on/off) for each limit that started or stopped."""

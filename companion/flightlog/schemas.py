@@ -132,6 +132,21 @@ _DOB = _obj(
     ["t_s", "dob", "z_m", "z_ref_m", "u_a1", "d_hat_o", "d_hat_l", "d_hat_a", "u_a2"],
 )
 
+_EXCITATION = _obj(
+    "companion.Excitation",
+    "Identification excitation, one sample per injected control step (DOB-channel units).",
+    {
+        "t_s": _T_S,
+        "seq": {"type": ["integer", "null"], "description": "mocap frame counter"},
+        "mode": {"type": "string", "enum": ["thrust", "position"]},
+        "r": _num("excitation added to the command"),
+        "u": _num("applied command u_a1 + r − d̂_a (thrust deviation or altitude setpoint)"),
+        "z_m": _num("measured altitude, m"),
+        "u_a1": _num("baseline control input (C's output, or the reference)"),
+    },
+    ["t_s", "r", "u", "z_m", "u_a1"],
+)
+
 _EVENT = _obj(
     "companion.Event",
     "A discrete event (drop_command, release_ack, failsafe, limit, mode, ...) with fields.",
@@ -190,6 +205,7 @@ TOPIC_SCHEMAS: dict[str, TopicSchema] = {
         ("/telemetry", _TELEMETRY),
         ("/setpoint", _SETPOINT),
         ("/dob", _DOB),
+        ("/excitation", _EXCITATION),
         ("/event", _EVENT),
         ("/drop_report", _DROP_REPORT),
     )

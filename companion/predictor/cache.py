@@ -39,6 +39,7 @@ import numpy as np
 import numpy.typing as npt
 
 from companion.atomic import atomic_write_bytes
+from companion.hashing import content_hash
 
 __all__ = [
     "CacheStatus",
@@ -91,29 +92,15 @@ def default_cache_dir(env: Mapping[str, str] | None = None) -> Path:
     return base / "companion" / "learning_signals"
 
 
-def _canonical(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return {"shape": list(value.shape), "data": [repr(float(v)) for v in value.ravel()]}
-    if isinstance(value, float | np.floating):
-        return repr(float(value))
-    if isinstance(value, Mapping):
-        return {str(k): _canonical(v) for k, v in sorted(value.items(), key=lambda kv: str(kv[0]))}
-    if isinstance(value, list | tuple):
-        return [_canonical(v) for v in value]
-    if isinstance(value, int | str | bool) or value is None:
-        return value
-    raise TypeError(f"design_hash: cannot hash a {type(value).__name__}")
-
-
 def design_hash(parts: Mapping[str, Any]) -> str:
-    """SHA-256 (hex) of a canonical JSON form of ``parts`` (floats by ``repr``, exact).
+    """SHA-256 (hex) of a canonical JSON form of ``parts`` (floats by ``repr``, exact):
+    :func:`companion.hashing.content_hash`.
 
     >>> design_hash({"dt_s": 0.01, "Q": {"num": [0.0, 0.4425]}}) == design_hash(
     ...     {"Q": {"num": [0.0, 0.4425]}, "dt_s": 0.01})
     True
     """
-    blob = json.dumps(_canonical(parts), sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(blob.encode()).hexdigest()
+    return content_hash(parts)
 
 
 class SignalCache:
