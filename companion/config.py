@@ -36,6 +36,7 @@ __all__ = [
     "DebugConfig",
     "FailsafeConfig",
     "HoverConfig",
+    "IdentifyConfig",
     "LimitsConfig",
     "LogConfig",
     "MocapConfig",
@@ -49,7 +50,6 @@ __all__ = [
     "default_state_directory",
     "load_config",
 ]
-
 
 
 class _Model(BaseModel):
@@ -165,6 +165,29 @@ class HoverConfig(_Model):
     goto_speed_m_s: float = Field(0.5, gt=0.0, le=5.0)
 
 
+class IdentifyConfig(_Model):
+    """The identification excitation of ``identify`` (mission API), flown from the hover on
+    the DOB channel of ``control.mode``: collective thrust deviation (normalised) in thrust
+    mode, the altitude setpoint (m) in position mode."""
+
+    #: ``prbs`` (random ±amplitude levels) or ``multisine`` (0.05–8 Hz, Schroeder phases).
+    signal: Literal["prbs", "multisine"] = "prbs"
+    #: Excitation length when the request gives none, seconds.
+    duration_s: float = Field(30.0, gt=0.0, le=600.0)
+    #: Default ±amplitude, thrust mode (normalised thrust deviation).
+    thrust_amplitude: float = Field(0.03, gt=0.0, le=0.2)
+    #: Default ±amplitude, position mode (altitude setpoint, m).
+    position_amplitude_m: float = Field(0.05, gt=0.0, le=0.5)
+    #: Largest amplitude a request may ask for: thrust mode (normalised) ...
+    max_thrust_amplitude: float = Field(0.08, gt=0.0, le=0.3)
+    #: ... and position mode (m).
+    max_position_amplitude_m: float = Field(0.2, gt=0.0, le=1.0)
+    #: The excitation stops (reply ``aborted``) when the altitude leaves z_ref ± this, m.
+    max_excursion_m: float = Field(0.3, gt=0.0, le=2.0)
+    #: PRBS: each level is held for 1..this many samples.
+    prbs_max_hold: int = Field(30, ge=1, le=1000)
+
+
 class ReleaseConfig(_Model):
     """How the payload is released: DO_GRIPPER (default), DO_SET_ACTUATOR or DO_SET_SERVO."""
 
@@ -258,6 +281,7 @@ class CompanionConfig(_Model):
     control: ControlConfig = ControlConfig()
     limits: LimitsConfig = LimitsConfig()
     hover: HoverConfig = HoverConfig()
+    identify: IdentifyConfig = IdentifyConfig()
     payload: PayloadConfig = PayloadConfig()
     failsafe: FailsafeConfig = FailsafeConfig()
     log: LogConfig = LogConfig()

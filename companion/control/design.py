@@ -16,13 +16,24 @@ Built-in defaults, used until the experiment pipeline identifies P̂ and writes 
   gain), with a default cut-off f_q = 2 Hz: the noise gain of M is then small enough that
   0.5 mm RMS mocap noise gives well under 1 % thrust RMS in d̂ (checked in the tests).
 
-Design file (JSON, written by the experiment)::
+Design files (JSON). The experiment writes per-mode entries::
 
     {"sample_time_s": 0.01,
      "thrust":   {"P_hat": {"num": [...], "den": [...]}, "Q": {...}, "M": {...}},
      "position": {"P_hat": {...}, "Q": {...}}}
 
-Each mode is optional; ``M`` is optional (then M = stable inverse of P̂ times Q).
+Each mode is optional (a mode the file lacks falls back to the built-in design); ``M`` is
+optional (then M = stable inverse of P̂ times Q). ``companion identify`` writes a design *for
+one vehicle and one mode* (:func:`design_file_document`, format 2)::
+
+    {"format": 2, "kind": "companion.dob_design", "mode": "thrust", "sample_time_s": 0.01,
+     "hover_thrust": 0.5, "hover_thrust_measured": 0.512,
+     "thrust": {"P_hat": {...}, "Q": {...}, "M": {...}},
+     "content_hash": "<sha256 of DobDesign.hash_parts()>",
+     "identification": {...}, "checks": {...}, "sources": [...], "created_by": "..."}
+
+A format-2 file is refused (``ConfigError``) by a daemon running the other mode or another
+sample time, and when its ``content_hash`` does not match its coefficients (edited by hand).
 """
 
 from __future__ import annotations
@@ -39,13 +50,16 @@ from numpy.typing import NDArray
 from companion.control.dob import stable_inverse
 from companion.control.lti import DiscreteTF
 from companion.errors import ConfigError, DesignError
+from companion.hashing import content_hash
 from companion.wire.mission import ActuationMode
 
 __all__ = [
+    "DESIGN_FILE_FORMAT",
     "DobDesign",
     "TfCoeffs",
     "builtin_position_design",
     "builtin_thrust_design",
+    "design_file_document",
     "design_for_mode",
     "inverse_with_q",
     "load_design_file",
@@ -101,6 +115,22 @@ class DobDesign:
     m: TfCoeffs
     source: str
     notes: tuple[str, ...] = field(default=())
+
+    def hash_parts(self) -> dict[str, Any]:
+        """What the design runs, for its content hash (:func:`companion.hashing.content_hash`):
+        mode, sample time and the P̂, Q, M coefficients."""
+        return {
+            "mode": str(self.mode),
+            "dt_s": float(self.dt_s),
+            "P_hat": self.p_hat.to_json(),
+            "Q": self.q.to_json(),
+            "M": self.m.to_json(),
+        }
+
+    @property
+    def content_hash(self) -> str:
+        """SHA-256 of :meth:`hash_parts`."""
+        return content_hash(self.hash_parts())
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -219,29 +249,85 @@ def builtin_position_design(*, dt_s: float = 0.01) -> DobDesign:
     )
 
 
-def load_design_file(path: Path, mode: ActuationMode) -> DobDesign | None:
-    """The ``mode`` design from a JSON design file, or ``None`` if the file has none for it."""
+#: ``format`` of the files :func:`design_file_document` writes.
+DESIGN_FILE_FORMAT = 2
+
+
+def design_file_document(
+    design: DobDesign,
+    *,
+    hover_thrust: float,
+    hover_thrust_measured: float | None = None,
+    **extra: Any,
+) -> dict[str, Any]:
+    """A format-2 design file for ``design`` (module docstring); ``extra`` keys (the
+    identification, the checks, the source logs) are stored as given."""
+    doc: dict[str, Any] = {
+        "format": DESIGN_FILE_FORMAT,
+        "kind": "companion.dob_design",
+        "mode": str(design.mode),
+        "sample_time_s": design.dt_s,
+        "hover_thrust": float(hover_thrust),
+        "hover_thrust_measured": hover_thrust_measured,
+        str(design.mode): {
+            "P_hat": design.p_hat.to_json(),
+            "Q": design.q.to_json(),
+            "M": design.m.to_json(),
+        },
+        "content_hash": design.content_hash,
+    }
+    doc.update(extra)
+    return doc
+
+
+def load_design_file(
+    path: Path, mode: ActuationMode, *, dt_s: float | None = None
+) -> DobDesign | None:
+    """The ``mode`` design from a JSON design file, or ``None`` if a per-mode file has none
+    for it. A format-2 file made for another mode, or (``dt_s`` given) another sample time,
+    or whose ``content_hash`` does not match is refused with :class:`ConfigError`."""
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise ConfigError(f"cannot read DOB design file {path}: {exc}") from exc
     if not isinstance(data, dict):
         raise ConfigError(f"DOB design file {path} is not a JSON object")
+    made_for = data.get("mode")
+    if made_for is not None and made_for != mode:
+        raise ConfigError(
+            f"DOB design file {path} was made for the {made_for} mode; the daemon runs "
+            f"control.mode = {mode!r} (identify the vehicle in this mode, or set control.mode "
+            f"= {made_for!r})"
+        )
     entry = data.get(mode)
     if entry is None:
+        if made_for is not None:
+            raise ConfigError(f"DOB design file {path} has no {mode} design")
         return None
     try:
-        dt_s = float(entry.get("sample_time_s", data.get("sample_time_s", 0.01)))
+        file_dt_s = float(entry.get("sample_time_s", data.get("sample_time_s", 0.01)))
         p_hat = TfCoeffs.of(entry["P_hat"]["num"], entry["P_hat"]["den"])
         q = TfCoeffs.of(entry["Q"]["num"], entry["Q"]["den"])
         if "M" in entry:
             m = TfCoeffs.of(entry["M"]["num"], entry["M"]["den"])
             notes: list[str] = ["M from file"]
         else:
-            m, notes = inverse_with_q(p_hat, q, dt_s)
+            m, notes = inverse_with_q(p_hat, q, file_dt_s)
     except (KeyError, TypeError, ValueError, DesignError) as exc:
         raise ConfigError(f"DOB design file {path}, mode {mode}: {exc}") from exc
-    return DobDesign(mode, dt_s, p_hat, q, m, f"file:{path}", tuple(notes))
+    if dt_s is not None and abs(file_dt_s - dt_s) > 1e-9:
+        raise ConfigError(
+            f"DOB design file {path} is for a sample time of {file_dt_s:g} s; the daemon runs "
+            f"control.sample_time_s = {dt_s:g} s"
+        )
+    design = DobDesign(mode, file_dt_s, p_hat, q, m, f"file:{path}", tuple(notes))
+    want = data.get("content_hash")
+    if want is not None and want != design.content_hash:
+        raise ConfigError(
+            f"DOB design file {path}: content_hash {str(want)[:12]}… does not match its "
+            f"coefficients ({design.content_hash[:12]}…); the file was changed after it was made"
+        )
+    return design
 
 
 def design_for_mode(
@@ -255,7 +341,7 @@ def design_for_mode(
 ) -> DobDesign:
     """The design the daemon uses: from ``design_file`` if it has ``mode``, else built in."""
     if design_file is not None:
-        loaded = load_design_file(design_file, mode)
+        loaded = load_design_file(design_file, mode, dt_s=dt_s)
         if loaded is not None:
             return loaded
     if mode == "position":

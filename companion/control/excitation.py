@@ -91,7 +91,7 @@ def excitation_signal(cfg: ExcitationConfig, mode: str, dt_s: float) -> FloatArr
         return _prbs(n, amp, cfg.prbs_max_hold, cfg.seed)
     if not 0.0 < cfg.chirp_f0_hz < cfg.chirp_f1_hz <= 0.5 / dt_s:
         raise ValueError("need 0 < f0 < f1 ≤ Nyquist for a chirp or multisine")
-    t = np.arange(n) * dt_s
+    t: FloatArray = np.arange(n, dtype=np.float64) * dt_s
     if cfg.signal == "multisine":
         return _multisine(t, amp, cfg.chirp_f0_hz, cfg.chirp_f1_hz, cfg.multisine_lines)
     return _log_chirp(t, amp, cfg.chirp_f0_hz, cfg.chirp_f1_hz)

@@ -1,5 +1,5 @@
 """The mission API's command handlers: takeoff, goto, drop (:mod:`companion.daemon.drop`),
-land and status."""
+identify (:mod:`companion.daemon.identification`), land and status."""
 
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ from companion.daemon.control_loop import ControlLoop
 from companion.daemon.drop import DropSequence
 from companion.daemon.failsafe import Failsafe
 from companion.daemon.hover import HoverDetector
+from companion.daemon.identification import IdentificationFlight
 from companion.daemon.mocap_input import MocapInput
 from companion.daemon.offboard import OffboardEntry, OffboardRefusedError
 from companion.daemon.payload import PayloadTracker
@@ -30,6 +31,7 @@ from companion.tasks import wait_until
 from companion.wire.mission import (
     DropRequest,
     GotoRequest,
+    IdentifyRequest,
     LandRequest,
     ReplyCode,
     StatusRequest,
@@ -62,6 +64,7 @@ class MissionCommands:
         payload: PayloadTracker,
         slot: CommandSlot,
         drops: DropSequence,
+        identification: IdentificationFlight,
         watchdog: Watchdog,
         recorder: FlightRecorder,
         log_path: Path | None,
@@ -79,6 +82,7 @@ class MissionCommands:
         self.payload = payload
         self.slot = slot
         self.drops = drops
+        self.identification = identification
         self.watchdog = watchdog
         self.recorder = recorder
         self.log_path = log_path
@@ -151,6 +155,9 @@ class MissionCommands:
     async def drop(self, req: DropRequest) -> dict[str, Any]:
         return await self.drops.run(req.mass_kg, req.dob, req.method)
 
+    async def identify(self, req: IdentifyRequest) -> dict[str, Any]:
+        return await self.identification.run(req)
+
     async def goto(self, req: GotoRequest) -> dict[str, Any]:
         """Fly to ``(x_m, y_m)`` (mocap frame) at ``alt_m`` above the take-off point.
 
@@ -205,6 +212,12 @@ class MissionCommands:
         return dict(_OK)
 
     async def land(self, req: LandRequest) -> dict[str, Any]:
+        if self.slot.busy == "identify":
+            # land wins over an identification excitation: stop it, then land
+            self.sequencer.stop_injection("land requested")
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(2.0):
+                    await wait_until(lambda: self.slot.busy is None)
         if self.slot.busy:
             return refuse(ReplyCode.BUSY, f"{self.slot.busy} in progress")
         with self.slot.hold("land"):

@@ -1,4 +1,5 @@
-"""Mission API server: zenoh queryables ``companion/<vehicle>/{takeoff,drop,goto,land,status}``.
+"""Mission API server: zenoh queryables
+``companion/<vehicle>/{takeoff,drop,goto,identify,land,status}``.
 
 The wire format is :mod:`companion.wire.mission`. Each query goes through, in order:
 
@@ -21,7 +22,7 @@ Threading: zenoh calls the query callback on one of its threads. The callback on
 task of the server's task group and replies on the same ``Query`` when the handler's
 coroutine finishes, then drops it (zenoh finalises a query, ending it on the querier's side,
 when it is dropped — a kept ``Query`` can be answered long after the callback returned).
-``goto`` is answered ``unsupported`` when the handler has no ``goto`` method.
+``goto`` and ``identify`` are answered ``unsupported`` when the handler has no such method.
 """
 
 from __future__ import annotations
@@ -58,8 +59,8 @@ __all__ = ["Authenticator", "MissionApiServer", "MissionHandler", "mission_key"]
 
 _log = logging.getLogger(__name__)
 
-#: Commands served; ``goto`` is optional for the handler.
-SERVED_COMMANDS: tuple[str, ...] = ("takeoff", "drop", "goto", "land", "status")
+#: Commands served; ``goto`` and ``identify`` are optional for the handler.
+SERVED_COMMANDS: tuple[str, ...] = ("takeoff", "drop", "goto", "identify", "land", "status")
 
 #: ``authenticator(body) -> refusal code or None`` (see companion.daemon.auth).
 Authenticator = Callable[[dict[str, Any]], ReplyCode | None]
@@ -124,7 +125,7 @@ class MissionApiServer(AsyncResource):
         vehicle: str,
         handler: MissionHandler,
         authenticator: Authenticator | None = None,
-        authenticate: Collection[str] = ("takeoff", "drop", "goto", "land"),
+        authenticate: Collection[str] = ("takeoff", "drop", "goto", "identify", "land"),
         max_request_bytes: int = MAX_REQUEST_BYTES,
         max_pending: int = 32,
     ) -> None:

@@ -33,7 +33,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from companion.config import CompanionConfig
-from companion.control.design import design_for_mode
+from companion.control.design import design_for_mode, load_design_file
 from companion.control.law import ControlLaw
 from companion.daemon import preflight
 from companion.daemon.busy import CommandSlot
@@ -44,6 +44,7 @@ from companion.daemon.drop import DropSequence, LearningSignalSource
 from companion.daemon.failsafe import Failsafe
 from companion.daemon.flight_vehicle import MavsdkFlightVehicle
 from companion.daemon.hover import HoverDetector
+from companion.daemon.identification import IdentificationFlight
 from companion.daemon.mission_api import MissionApiServer
 from companion.daemon.mocap_input import MocapInput
 from companion.daemon.offboard import OffboardEntry
@@ -97,6 +98,11 @@ class CompanionService(AsyncResource):
 
     async def _enter(self, cfg: CompanionConfig) -> None:
         st = self._stack
+        if cfg.control.design_file is not None:
+            # Refuse a design made for another mode or sample time before anything connects.
+            load_design_file(
+                cfg.control.design_file, cfg.control.mode, dt_s=cfg.control.sample_time_s
+            )
         session = open_session(
             listen=cfg.zenoh.listen, connect=cfg.zenoh.connect, extra_json5=cfg.zenoh.extra
         )
@@ -222,6 +228,16 @@ class CompanionService(AsyncResource):
             payload=payload,
             slot=slot,
             drops=drops,
+            identification=IdentificationFlight(
+                config=cfg,
+                link=link,
+                sequencer=sequencer,
+                failsafe=failsafe,
+                hover=hover,
+                slot=slot,
+                recorder=recorder,
+                log_path=self.log_path,
+            ),
             watchdog=watchdog,
             recorder=recorder,
             log_path=self.log_path,

@@ -122,7 +122,9 @@ def _ratio_rows(report: dict[str, Any]) -> list[list[str]]:
         rows.append(
             [
                 f"{r['mass_kg']:.3f}",
-                r["method"] + (" *" if r["default"] else "") + (" FAILED" if r.get("failed") else ""),
+                r["method"]
+                + (" *" if r["default"] else "")
+                + (" FAILED" if r.get("failed") else ""),
                 _f(r["hybrid_over_standard_l2_m"], 3),
                 _f(r["paper_hybrid_over_standard_l2_m"], 3),
                 _f(r["standard_over_none_l2_m"], 3),

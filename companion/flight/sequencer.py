@@ -34,7 +34,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.control.law import ControlLaw, ControlOutput, Setpoint
+from companion.control.law import ControlLaw, ControlOutput
 from companion.flight.vehicle import FlightVehicle, Frame
 from companion.wire.frames import pose_to_ned
 from companion.wire.mission import DobSetting
@@ -311,9 +311,7 @@ class FlightSequencer:
         inj.excursion_m = max(inj.excursion_m, excursion_m)
         r = 0.0
         if excursion_m > inj.max_excursion_m:
-            inj.aborted = (
-                f"altitude excursion {excursion_m:.3f} m beyond {inj.max_excursion_m:g} m"
-            )
+            inj.aborted = f"altitude excursion {excursion_m:.3f} m beyond {inj.max_excursion_m:g} m"
         else:
             r = float(inj.r[inj.k])
             inj.k += 1

@@ -34,7 +34,8 @@ class FlightRecorder:
     """Writes through ``writer`` (a :class:`~companion.flightlog.FlightLogWriter`, or the
     in-process flights' in-memory log); as the flight sequencer's recorder it logs
     ``/setpoint`` (commanded frames only), ``/dob``, ``/pose``, ``/excitation`` (the frames of
-    an identification excitation) and a ``limit`` event whenever a limit starts or stops firing — the same topics and fields in the daemon and in-process."""
+    an identification excitation) and a ``limit`` event whenever a limit starts or stops
+    firing — the same topics and fields in the daemon and in-process."""
 
     def __init__(self, writer: _Writer) -> None:
         self.writer = writer

@@ -36,7 +36,6 @@ SCHEMA_ENCODING = "jsonschema"
 MESSAGE_ENCODING = "json"
 
 
-
 def _num(description: str) -> dict[str, Any]:
     return {"type": ["number", "null"], "description": description}
 

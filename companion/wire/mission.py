@@ -1,15 +1,16 @@
 """Mission API wire format, version 1: JSON requests and replies over zenoh queries.
 
 Each command is a zenoh queryable ``companion/<vehicle>/<cmd>``, ``cmd`` one of ``takeoff``,
-``drop``, ``land``, ``status`` (and ``goto`` when the daemon offers it). The query payload is
-one UTF-8 JSON object of at most :data:`MAX_REQUEST_BYTES` bytes; the reply payload is one
-JSON object. Requests::
+``drop``, ``land``, ``status`` (and ``goto``, ``identify`` when the daemon offers them). The
+query payload is one UTF-8 JSON object of at most :data:`MAX_REQUEST_BYTES` bytes; the reply
+payload is one JSON object. Requests::
 
     {"v": 1, "cmd": "takeoff", "vehicle": "drone1", "alt_m": 1.5, "request_id": "…",
      "auth": {"ts": 1767225600.1, "nonce": "…", "mac": "…"}}
     {"v": 1, "cmd": "drop", "vehicle": "drone1", "mass_kg": 0.095, "dob": "hybrid",
      "method": null, "request_id": "…", "auth": {…}}
     {"v": 1, "cmd": "goto", "x_m": 1.0, "y_m": 0.5, "alt_m": null, "request_id": "…"}
+    {"v": 1, "cmd": "identify", "duration_s": 30.0, "amplitude": null, "signal": null}
     {"v": 1, "cmd": "land", "request_id": "…"}
     {"v": 1, "cmd": "status", "request_id": "…"}
 
@@ -65,6 +66,8 @@ __all__ = [
     "DropReport",
     "DropRequest",
     "GotoRequest",
+    "IdentifyReply",
+    "IdentifyRequest",
     "LandRequest",
     "Reply",
     "ReplyCode",
@@ -83,7 +86,6 @@ __all__ = [
 API_VERSION = 1
 #: Largest accepted request payload, bytes.
 MAX_REQUEST_BYTES = 4096
-
 
 
 class ActuationMode(StrEnum):
@@ -186,6 +188,17 @@ class GotoRequest(_Request):
     alt_m: _Finite | None = Field(default=None, gt=0.0, le=50.0)
 
 
+class IdentifyRequest(_Request):
+    """Fly an identification excitation from the hover: ``duration_s`` seconds of ``signal``
+    (``prbs`` or ``multisine``) of ``amplitude`` DOB-channel units (thrust deviation or
+    metres); ``None``: the daemon's ``[identify]`` defaults."""
+
+    cmd: Literal["identify"]
+    duration_s: _Finite | None = Field(default=None, gt=0.0, le=600.0)
+    amplitude: _Finite | None = Field(default=None, gt=0.0, le=1.0)
+    signal: Literal["prbs", "multisine"] | None = None
+
+
 class LandRequest(_Request):
     """Land at the current position and disarm."""
 
@@ -198,17 +211,18 @@ class StatusRequest(_Request):
     cmd: Literal["status"]
 
 
-Request = TakeoffRequest | DropRequest | GotoRequest | LandRequest | StatusRequest
+Request = TakeoffRequest | DropRequest | GotoRequest | IdentifyRequest | LandRequest | StatusRequest
 
 #: cmd -> request model.
 REQUEST_MODELS: dict[str, type[_Request]] = {
     "takeoff": TakeoffRequest,
     "drop": DropRequest,
     "goto": GotoRequest,
+    "identify": IdentifyRequest,
     "land": LandRequest,
     "status": StatusRequest,
 }
-#: The commands every daemon serves (``goto`` is optional).
+#: The commands every daemon serves (``goto`` and ``identify`` are optional).
 COMMANDS: tuple[str, ...] = ("takeoff", "drop", "land", "status")
 
 
@@ -257,6 +271,24 @@ class DropReport(Reply):
     )
 
 
+class IdentifyReply(Reply):
+    """Reply to ``identify``: the flight log holding the excitation (``/excitation`` samples,
+    ``identify`` start/end events) and the excitation's figures."""
+
+    log: str | None = Field(default=None, description="flight log path on the vehicle")
+    mode: str | None = Field(default=None, description="actuation mode of the excitation")
+    signal: str | None = None
+    dob: str | None = Field(default=None, description="the DOB that ran during the excitation")
+    duration_s: float | None = Field(default=None, description="excitation flown, s")
+    amplitude: float | None = Field(default=None, description="±amplitude, DOB-channel units")
+    samples: int | None = Field(default=None, description="control samples excited")
+    samples_planned: int | None = None
+    max_excursion_m: float | None = Field(
+        default=None, description="largest |z − z_ref| during the excitation, m"
+    )
+    excursion_limit_m: float | None = Field(default=None, description="abort bound, m")
+
+
 class StatusReply(Reply):
     """Reply to ``status``. All state fields are optional (``None``: unknown)."""
 
@@ -275,6 +307,7 @@ REPLY_MODELS: dict[str, type[Reply]] = {
     "takeoff": Reply,
     "drop": DropReport,
     "goto": Reply,
+    "identify": IdentifyReply,
     "land": Reply,
     "status": StatusReply,
 }
@@ -286,6 +319,9 @@ _ARGUMENT_CODES = {
     "y_m": ReplyCode.INVALID_ARGUMENT,
     "dob": ReplyCode.INVALID_ARGUMENT,
     "method": ReplyCode.INVALID_ARGUMENT,
+    "duration_s": ReplyCode.INVALID_ARGUMENT,
+    "amplitude": ReplyCode.INVALID_ARGUMENT,
+    "signal": ReplyCode.INVALID_ARGUMENT,
     "v": ReplyCode.UNSUPPORTED_VERSION,
 }
 
