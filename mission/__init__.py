@@ -1,4 +1,5 @@
-"""Mission client of the companion daemon: ``takeoff``, ``goto``, ``drop``, ``land``, ``status``.
+"""Mission client of the companion daemon: ``takeoff``, ``goto``, ``drop``, ``identify``,
+``land``, ``status``.
 
 >>> from mission import drop_sync  # doctest: +SKIP
 >>> report = drop_sync(0.095, dob="hybrid")  # doctest: +SKIP
@@ -8,7 +9,7 @@
 Wire format: :mod:`companion.wire.mission`. CLI: ``python -m mission --help``.
 """
 
-from companion.wire.mission import DropReport, Reply, ReplyCode, StatusReply
+from companion.wire.mission import DropReport, IdentifyReply, Reply, ReplyCode, StatusReply
 from mission.client import (
     DEFAULT_CONNECT,
     DEFAULT_VEHICLE,
@@ -19,6 +20,8 @@ from mission.client import (
     drop_sync,
     goto,
     goto_sync,
+    identify,
+    identify_sync,
     land,
     land_sync,
     read_token_file,
@@ -33,6 +36,7 @@ __all__ = [
     "DEFAULT_CONNECT",
     "DEFAULT_VEHICLE",
     "DropReport",
+    "IdentifyReply",
     "MissionError",
     "MissionTimeoutError",
     "MissionUnreachableError",
@@ -43,6 +47,8 @@ __all__ = [
     "drop_sync",
     "goto",
     "goto_sync",
+    "identify",
+    "identify_sync",
     "land",
     "land_sync",
     "read_token_file",

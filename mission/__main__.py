@@ -5,6 +5,7 @@
     python -m mission takeoff 1.5
     python -m mission drop 0.095 --dob hybrid --json
     python -m mission goto 1.0 0.5
+    python -m mission identify --duration-s 30 --amplitude 0.03 --json
     python -m mission land
     python -m mission status --json
 
@@ -68,12 +69,25 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("x_m", type=_number_or_string, metavar="X_M")
     p.add_argument("y_m", type=_number_or_string, metavar="Y_M")
     p.add_argument("--alt-m", type=_number_or_string, default=None, dest="alt_m")
+    p = sub.add_parser("identify", parents=[common], help="fly an identification excitation")
+    p.add_argument("--duration-s", type=_number_or_string, default=None, dest="duration_s",
+                   help="excitation length, s (default: identify.duration_s)")  # fmt: skip
+    p.add_argument("--amplitude", type=_number_or_string, default=None,
+                   help="±amplitude: thrust deviation, or m in position mode")  # fmt: skip
+    p.add_argument("--signal", default=None, help="prbs | multisine (default: the daemon's)")
     sub.add_parser("land", parents=[common], help="land and disarm")
     sub.add_parser("status", parents=[common], help="print the vehicle state")
     return parser
 
 
-_DEFAULT_TIMEOUT_S = {"takeoff": 60.0, "goto": 60.0, "drop": 30.0, "land": 60.0, "status": 5.0}
+_DEFAULT_TIMEOUT_S = {
+    "takeoff": 60.0,
+    "goto": 60.0,
+    "drop": 30.0,
+    "identify": 630.0,
+    "land": 60.0,
+    "status": 5.0,
+}
 
 
 def _args_of(ns: argparse.Namespace) -> dict[str, Any]:
@@ -83,6 +97,8 @@ def _args_of(ns: argparse.Namespace) -> dict[str, Any]:
         return {"mass_kg": ns.mass_kg, "dob": ns.dob, "method": ns.method}
     if ns.cmd == "goto":
         return {"x_m": ns.x_m, "y_m": ns.y_m, "alt_m": ns.alt_m}
+    if ns.cmd == "identify":
+        return {"duration_s": ns.duration_s, "amplitude": ns.amplitude, "signal": ns.signal}
     return {}
 
 
@@ -96,6 +112,18 @@ def describe(cmd: str, reply: dict[str, Any]) -> str:
     """One readable line for a reply."""
     if not reply.get("accepted"):
         return f"{cmd} refused ({reply.get('code')}): {reply.get('error')}"
+    if cmd == "identify":
+        head = (
+            "identify done"
+            if reply.get("completed", True)
+            else f"identify stopped early ({reply.get('code')}): {reply.get('error')}"
+        )
+        return (
+            f"{head}: {reply.get('signal')} ±{reply.get('amplitude')} ({reply.get('mode')} mode, "
+            f"DOB {reply.get('dob')}), {reply.get('samples')}/{reply.get('samples_planned')} "
+            f"samples, {_fmt(reply.get('duration_s'), 's')}, max excursion "
+            f"{_fmt(reply.get('max_excursion_m'), 'm')}; log {reply.get('log')}"
+        )
     if not reply.get("completed", True):
         return f"{cmd} accepted but not completed ({reply.get('code')}): {reply.get('error')}"
     if cmd == "drop":
@@ -115,6 +143,8 @@ def describe(cmd: str, reply: dict[str, Any]) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     ns = _build_parser().parse_args(argv)
     timeout_s = ns.timeout if ns.timeout is not None else _DEFAULT_TIMEOUT_S[ns.cmd]
+    if ns.cmd == "identify" and ns.timeout is None and isinstance(ns.duration_s, float):
+        timeout_s = ns.duration_s + 30.0
     try:
         token = client.read_token_file(ns.token_file) if ns.token_file else None
         reply = asyncio.run(

@@ -1,4 +1,5 @@
-"""Mission API client: ``takeoff``, ``goto``, ``drop``, ``land``, ``status`` (async + sync twins).
+"""Mission API client: ``takeoff``, ``goto``, ``drop``, ``identify``, ``land``, ``status``
+(async + sync twins).
 
 Each call opens a zenoh client session to the daemon (``connect``, loopback by default),
 sends one query to ``companion/<vehicle>/<cmd>`` and waits up to ``timeout_s`` seconds for the
@@ -34,6 +35,7 @@ from companion.wire.mission import (
     API_VERSION,
     DobSetting,
     DropReport,
+    IdentifyReply,
     Reply,
     ReplyCode,
     StatusReply,
@@ -51,6 +53,8 @@ __all__ = [
     "drop_sync",
     "goto",
     "goto_sync",
+    "identify",
+    "identify_sync",
     "land",
     "land_sync",
     "read_token_file",
@@ -176,7 +180,7 @@ async def request(
 ) -> dict[str, Any]:
     """Send one mission request and return the raw reply dict.
 
-    :param cmd: ``takeoff``, ``drop``, ``goto``, ``land`` or ``status``.
+    :param cmd: ``takeoff``, ``drop``, ``goto``, ``identify``, ``land`` or ``status``.
     :param args: command fields (``{"mass_kg": 0.095}``), sent unchanged.
     :param timeout_s: reply timeout, s, > 0.
     :raises MissionTimeoutError: no reply in ``timeout_s``.
@@ -252,6 +256,25 @@ async def drop(
     return await _typed("drop", DropReport, args, common)
 
 
+async def identify(
+    *,
+    duration_s: float | None = None,
+    amplitude: float | None = None,
+    signal: str | None = None,
+    vehicle: str = DEFAULT_VEHICLE,
+    connect: str = DEFAULT_CONNECT,
+    timeout_s: float | None = None,
+    token: bytes | None = None,
+) -> IdentifyReply:
+    """Fly an identification excitation from the hover (``None``: the daemon's defaults);
+    returns when it has ended, with the flight log path and the excitation's figures.
+    ``timeout_s`` ``None``: the duration (or 600 s if none is given) plus 30 s."""
+    wait_s = timeout_s if timeout_s is not None else (duration_s or 600.0) + 30.0
+    common = {"vehicle": vehicle, "connect": connect, "timeout_s": wait_s, "token": token}
+    args = {"duration_s": duration_s, "amplitude": amplitude, "signal": signal}
+    return await _typed("identify", IdentifyReply, args, common)
+
+
 async def land(
     *,
     vehicle: str = DEFAULT_VEHICLE,
@@ -289,6 +312,11 @@ def goto_sync(x_m: float, y_m: float, alt_m: float | None = None, **kwargs: Any)
 def drop_sync(mass_kg: float, **kwargs: Any) -> DropReport:
     """Blocking :func:`drop`."""
     return asyncio.run(drop(mass_kg, **kwargs))
+
+
+def identify_sync(**kwargs: Any) -> IdentifyReply:
+    """Blocking :func:`identify`."""
+    return asyncio.run(identify(**kwargs))
 
 
 def land_sync(**kwargs: Any) -> Reply:
