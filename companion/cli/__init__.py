@@ -14,6 +14,7 @@ from collections.abc import Sequence
 # name -> (module, help). Each module defines ``add_arguments(parser)`` and ``run(args) -> int``.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "design": ("companion.cli.design", "design M, Q, L and print the design report"),
+    "identify": ("companion.cli.identify", "identify P̂ from flight logs and write a design file"),
     "run": ("companion.cli.run", "run the companion daemon"),
     "payload": ("companion.cli.payload", "show or confirm the persisted payload state"),
     "dataset": ("companion.cli.dataset", "fly or read the drop dataset"),

@@ -137,10 +137,8 @@ class IdentificationFlight:
             "excursion_limit_m": ic.max_excursion_m,
         }
         with self.slot.hold("identify"):
-            self.recorder.event(
+            self.recorder.excitation_start(
                 time.monotonic(),
-                "identify",
-                action="start",
                 mode=str(mode),
                 signal=signal,
                 amplitude=amp,
@@ -174,10 +172,8 @@ class IdentificationFlight:
                     duration_s=st.samples * dt_s,
                     max_excursion_m=st.excursion_m,
                 )
-                self.recorder.event(
+                self.recorder.excitation_end(
                     time.monotonic(),
-                    "identify",
-                    action="end",
                     samples=st.samples,
                     max_excursion_m=st.excursion_m,
                     aborted=st.aborted,

@@ -31,12 +31,14 @@ Identification (:func:`identify`)
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -51,7 +53,7 @@ from companion.control.lti import DiscreteTF
 from companion.control.rls import ArxModel, fit_arx_segments, vaf
 from companion.errors import DesignError
 from companion.flight.sequencer import Phase
-from companion.flight.sim import SimFlight
+from companion.flight.sim import SimFlight, SimRecorder
 from companion.flight.vehicle import Frame
 from companion.wire.mission import ActuationMode, DobSetting
 from sitl.config import PlantConfig
@@ -59,12 +61,16 @@ from sitl.vehicle import SimVehicle
 
 __all__ = [
     "DEFAULT_ORDERS",
+    "MIN_RECORD_SAMPLES",
+    "ORDER_GRID",
     "ExcitationConfig",
     "ExcitationRecord",
     "Identification",
+    "LoggedExcitation",
     "baseline_lti",
     "closed_loop_response",
     "excitation_signal",
+    "excitations_from_log",
     "fly_excitation",
     "identify",
 ]
@@ -84,6 +90,13 @@ DEFAULT_ORDERS: tuple[tuple[int, int, int], ...] = (
     (3, 2, 1),
     (3, 3, 1),
     (3, 3, 2),
+)
+
+
+#: The order grid of ``companion identify``: 1–4 poles, 1–4 numerator coefficients, an input
+#: delay of 1–2 samples.
+ORDER_GRID: tuple[tuple[int, int, int], ...] = tuple(
+    (na, nb, nk) for na in range(1, 5) for nb in range(1, 5) for nk in (1, 2)
 )
 
 
@@ -163,16 +176,21 @@ def fly_excitation(
     mode: ActuationMode = ActuationMode.THRUST,
     companion: CompanionConfig | None = None,
     config: ExcitationConfig | None = None,
+    dob: DobSetting = DobSetting.NONE,
+    log_path: Path | None = None,
 ) -> ExcitationRecord:
     """Fly the excitation (module docstring) in-process, faster than real time, on the PX4
-    flavour of the SITL, through the flight sequencer (as the drop flights)."""
+    flavour of the SITL, through the flight sequencer (as the drop flights). ``dob``: the DOB
+    that runs through the hover and the excitation (the built-in design of the mode).
+    ``log_path``: also write the flight log the daemon's ``identify`` writes (``/excitation``
+    samples between the ``identify`` events), which ``companion identify`` reads."""
     cfg = config or ExcitationConfig()
     wall0 = time.monotonic()
     comp = companion or CompanionConfig()
     comp = comp.model_copy(
         update={
             "control": comp.control.model_copy(
-                update={"mode": ActuationMode(mode), "dob": DobSetting.NONE}
+                update={"mode": ActuationMode(mode), "dob": DobSetting(dob)}
             )
         }
     )
@@ -187,10 +205,25 @@ def fly_excitation(
     def engage(t_s: float, frames: list[Frame]) -> bool:
         if not frames:
             return False
-        seq.engage(z_ref_m=cfg.hover_alt_m, pose=frames[-1].pose, t_s=t_s, dob=DobSetting.NONE)
+        seq.engage(z_ref_m=cfg.hover_alt_m, pose=frames[-1].pose, t_s=t_s, dob=DobSetting(dob))
         return True
 
     def excite(t_s: float, frames: list[Frame]) -> bool:
+        if seq.recorder is not None:
+            seq.recorder.excitation_start(  # type: ignore[attr-defined]  # a FlightRecorder
+                t_s,
+                mode=str(mode),
+                signal=cfg.signal,
+                amplitude=float(np.max(np.abs(r))),
+                duration_s=cfg.duration_s,
+                samples=int(r.size),
+                sample_time_s=dt,
+                hover_thrust=hover,
+                dob=str(dob),
+                z_ref_m=law.z_ref_m,
+                max_excursion_m=None,
+                seed=cfg.seed,
+            )
         seq.inject(r)
         return True
 
@@ -198,15 +231,29 @@ def fly_excitation(
         if phase is Phase.SWITCHING:
             sim.at(t_s + cfg.lead_s, excite)
 
-    sim = SimFlight(vehicle=v, law=law, on_phase=on_phase)
+    recorder = (
+        None
+        if log_path is None
+        else SimRecorder(log_path, config_snapshot=comp.model_dump(mode="json"))
+    )
+    sim = SimFlight(vehicle=v, law=law, on_phase=on_phase, recorder=recorder)
     seq = sim.sequencer
     sim.take_off(cfg.hover_alt_m)
     sim.at(cfg.takeoff_s, engage)
-    sim.run(
-        lambda t: seq.injection_done,
-        max_t_s=cfg.takeoff_s + cfg.lead_s + cfg.duration_s + 30.0,
-        what="excitation flight",
-    )
+    try:
+        sim.run(
+            lambda t: seq.injection_done,
+            max_t_s=cfg.takeoff_s + cfg.lead_s + cfg.duration_s + 30.0,
+            what="excitation flight",
+        )
+        st = seq.injection
+        if seq.recorder is not None and st is not None:
+            seq.recorder.excitation_end(  # type: ignore[attr-defined]  # a FlightRecorder
+                v.time_s, samples=st.samples, max_excursion_m=st.excursion_m, aborted=st.aborted
+            )
+    finally:
+        if recorder is not None:
+            recorder.close()
     a = np.asarray(seq.injected, dtype=float)
     rec = ExcitationRecord(
         mode=mode,
@@ -226,6 +273,90 @@ def fly_excitation(
         rec.wall_time_s,
     )
     return rec
+
+
+#: Excitations shorter than this are not identified (too few samples for the fit and the
+#: held-out validation), samples.
+MIN_RECORD_SAMPLES = 500
+
+
+@dataclass(slots=True)
+class LoggedExcitation:
+    """One excitation read back from a flight log: the record, where it came from, and what
+    the log says about it (the ``identify`` events; the mean commanded thrust)."""
+
+    record: ExcitationRecord
+    path: str
+    start: dict[str, Any]
+    end: dict[str, Any]
+    #: Mean commanded collective thrust over the excitation (thrust mode), normalised.
+    hover_thrust_measured: float | None
+    #: Frames lost inside the excitation (gaps in the mocap ``seq``).
+    missed_samples: int
+
+
+def _setting(config: dict[str, Any], section: str, key: str) -> Any:
+    sec = config.get(section)
+    return sec.get(key) if isinstance(sec, dict) else None
+
+
+def excitations_from_log(path: Path) -> list[LoggedExcitation]:
+    """Every excitation of a flight log of the daemon (``python -m mission identify``) or of
+    an in-process flight: the ``/excitation`` samples between an ``identify`` ``start`` event
+    and the next one (its mode, sample time and hover thrust from that event, else from the
+    log's ``/config``). Raises ``ValueError`` when the log holds no excitation."""
+    from companion.flightlog import read_flight_log
+
+    log = read_flight_log(Path(path))
+    rows = [m for _, m in log.get("/excitation", [])]
+    if not rows:
+        raise ValueError(f"{path}: no /excitation samples (not an identification flight log)")
+    events = [m for _, m in log.get("/event", [])]
+    starts = [e for e in events if e.get("kind") == "identify" and e.get("action") == "start"]
+    ends = [e for e in events if e.get("kind") == "identify" and e.get("action") == "end"]
+    started = [e for e in events if e.get("kind") == "start"]
+    cfg = log.config
+    bounds = [float(e["t_s"]) for e in starts] or [-math.inf]
+    out: list[LoggedExcitation] = []
+    for i, t0 in enumerate(bounds):
+        t1 = bounds[i + 1] if i + 1 < len(bounds) else math.inf
+        seg = [r for r in rows if t0 <= float(r["t_s"]) < t1]
+        if not seg:
+            continue
+        start = starts[i] if starts else {}
+        end = next((e for e in ends if t0 <= float(e["t_s"]) < t1), {})
+        mode = start.get("mode") or _setting(cfg, "control", "mode") or "thrust"
+        if mode not in ("thrust", "position"):
+            raise ValueError(f"{path}: unknown actuation mode {mode!r}")
+        dt_s = start.get("sample_time_s") or _setting(cfg, "control", "sample_time_s") or 0.01
+        hover = start.get("hover_thrust")
+        if hover is None and started:
+            hover = started[0].get("hover_thrust")
+        if hover is None:
+            raise ValueError(f"{path}: the log does not say the hover thrust the daemon used")
+        col = {k: np.array([float(r[k]) for r in seg]) for k in ("u", "z_m", "r", "u_a1")}
+        seqs = [int(r["seq"]) for r in seg if r.get("seq") is not None]
+        missed = sum(max(0, ((b - a) & 0xFFFFFFFF) - 1) for a, b in itertools.pairwise(seqs))
+        thrust = None
+        if mode == "thrust":
+            lo, hi = float(seg[0]["t_s"]), float(seg[-1]["t_s"])
+            vals = [
+                float(m["thrust_norm"])
+                for t, m in log.get("/setpoint", [])
+                if lo <= t <= hi and isinstance(m.get("thrust_norm"), int | float)
+            ]
+            thrust = float(np.mean(vals)) if vals else None
+        rec = ExcitationRecord(
+            mode=ActuationMode(mode),
+            dt_s=float(dt_s),
+            hover_thrust=float(hover),
+            u=col["u"],
+            z_m=col["z_m"],
+            r=col["r"],
+            u_a1=col["u_a1"],
+        )
+        out.append(LoggedExcitation(rec, str(path), start, end, thrust, missed))
+    return out
 
 
 def baseline_lti(
@@ -337,6 +468,7 @@ def identify(
     cancel_tol: float = 0.01,
     max_pole_radius: float = 1.005,
     companion: CompanionConfig | None = None,
+    validate_on: Literal["z", "dz"] = "z",
 ) -> Identification:
     """Fit and select P̂ from one or more excitation records of one mode (module docstring).
 
@@ -348,7 +480,9 @@ def identify(
     (a marginal integrator is physical, a clearly unstable pole is not). Only candidates whose
     nominal DOB loop is stable compete (if none is, the best is kept with a note, and the
     design checks report it); among them the parsimony rule of the module docstring picks.
-    Model size for the tie-break is the reduced order.
+    Model size for the tie-break is the reduced order. ``validate_on="dz"`` scores the VAF
+    of the sample-to-sample change of z instead of z: the integrators' low-frequency drift
+    then no longer dominates the score, so the fit above ~1 Hz (where Q and M act) decides.
     """
     recs = [records] if isinstance(records, ExcitationRecord) else list(records)
     if not recs:
@@ -386,7 +520,10 @@ def identify(
             with np.errstate(all="ignore"):
                 for drive, z, split in tails:
                     sim = closed_loop_response(tf, c, drive)
-                    score += vaf(z[split:], sim[split:]) * (z.size - split) / n_tail
+                    y, y_sim = z[split:], sim[split:]
+                    if validate_on == "dz":
+                        y, y_sim = np.diff(y), np.diff(y_sim)
+                    score += vaf(y, y_sim) * (z.size - split) / n_tail
             stable[order] = dob_loop_stable(tf, c, q)
         except (ValueError, np.linalg.LinAlgError, DesignError) as exc:
             _LOG.debug("order %s failed: %s", order, exc)
@@ -421,7 +558,8 @@ def identify(
         f"{rec.mode}",
         f"Steiglitz–McBride pre-filtered ARX by RLS ({sm_iterations} iterations, "
         f"{prefilter_hz:g} Hz Butterworth pre-filter)",
-        f"held-out closed-loop VAF on the last {100 * holdout_fraction:.0f} % of each record",
+        f"held-out closed-loop VAF of {'Δz' if validate_on == 'dz' else 'z'} on the last "
+        f"{100 * holdout_fraction:.0f} % of each record",
         f"P̂ poles {np.round(tf.poles(), 4).tolist()}, zeros {np.round(tf.zeros(), 4).tolist()}",
         f"order: the smallest within {vaf_tolerance:g} VAF points of the best among the "
         "candidates whose nominal DOB loop (this mode's Q, stable inverse) is stable",

@@ -33,7 +33,7 @@ import numpy.typing as npt
 from tqdm import tqdm
 
 from companion.config import CompanionConfig
-from companion.control.analysis import check_design
+from companion.control.analysis import DesignChecks, check_design
 from companion.control.design import (
     DobDesign,
     TfCoeffs,
@@ -50,6 +50,7 @@ from sitl.config import PlantConfig
 __all__ = [
     "dataset_step",
     "design_step",
+    "dob_design",
     "load_design",
     "signal_design",
     "signals_step",
@@ -90,6 +91,30 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
+def dob_design(
+    p_hat: TfCoeffs,
+    *,
+    mode: ActuationMode,
+    hover_thrust: float,
+    companion: CompanionConfig,
+    source: str,
+) -> tuple[DobDesign, DesignChecks, DiscreteTF | None]:
+    """Q and M for ``p_hat`` and the section-2.3 checks: Q the daemon's Q of the mode, M the
+    stable causal ``Q·P̂⁻¹`` (which may lengthen Q by a delay — the returned design's Q is the
+    one to fly), C the daemon's baseline in LTI form (``None`` in position mode). The design's
+    notes are what the stable inverse did."""
+    dt = companion.control.sample_time_s
+    q_c = design_q(mode, hover_thrust, dt, companion)
+    p_tf = _tf(p_hat, dt)
+    inv = stable_inverse(p_tf, _tf(q_c, dt))
+    design = DobDesign(
+        mode, dt, p_hat, tf_coeffs(inv.q), tf_coeffs(inv.m), source, tuple(inv.actions)
+    )
+    c = baseline_lti(mode, hover_thrust, dt, companion)
+    checks = check_design(p_tf, c, inv.m, inv.q, inverse_actions=inv.actions)
+    return design, checks, c
+
+
 def design_step(
     p_hat: TfCoeffs,
     *,
@@ -101,20 +126,16 @@ def design_step(
 ) -> dict[str, Any]:
     """Step 2 (module docstring). Returns the ``design`` summary of the report."""
     dt = companion.control.sample_time_s
-    q_c = design_q(mode, hover_thrust, dt, companion)
-    p_tf = _tf(p_hat, dt)
-    inv = stable_inverse(p_tf, _tf(q_c, dt))
-    design = DobDesign(
-        mode, dt, p_hat, tf_coeffs(inv.q), tf_coeffs(inv.m), "experiment", tuple(inv.actions)
+    design, checks, c = dob_design(
+        p_hat, mode=mode, hover_thrust=hover_thrust, companion=companion, source="experiment"
     )
+    inv_actions = list(design.notes)
     out_dir.mkdir(parents=True, exist_ok=True)
     design_file = {
         "sample_time_s": dt,
         mode: {"P_hat": p_hat.to_json(), "Q": design.q.to_json(), "M": design.m.to_json()},
     }
     (out_dir / "design.json").write_text(json.dumps(design_file, indent=1) + "\n")
-    c = baseline_lti(mode, hover_thrust, dt, companion)
-    checks = check_design(p_tf, c, inv.m, inv.q, inverse_actions=inv.actions)
     filters: dict[str, FloatArray] = {}
     learning: dict[str, Any] = {}
     failed: dict[str, str] = {}
@@ -151,7 +172,7 @@ def design_step(
         "deviation)"
         if c is not None
         else "none (autopilot loop inside P, C = 0)",
-        "inverse_actions": list(inv.actions),
+        "inverse_actions": inv_actions,
         "checks": _json_safe(checks.to_dict()),
         "learning_filters": learning,
         "failed_methods": failed,

@@ -44,6 +44,27 @@ class FlightRecorder:
     def event(self, t_s: float, kind: str, **fields: Any) -> None:
         self.writer.write("/event", t_s, {"t_s": t_s, "kind": kind, **fields})
 
+    def excitation_start(self, t_s: float, **fields: Any) -> None:
+        """The ``identify`` ``start`` event of an identification excitation: ``mode``,
+        ``signal``, ``amplitude``, ``duration_s``, ``samples``, ``sample_time_s``,
+        ``hover_thrust`` (the one the law uses), ``dob``, ``z_ref_m``, ``max_excursion_m``,
+        ``seed``; what ``companion identify`` reads back with the ``/excitation`` samples."""
+        self.event(t_s, "identify", action="start", **fields)
+
+    def excitation_end(
+        self, t_s: float, *, samples: int, max_excursion_m: float, aborted: str | None
+    ) -> None:
+        """The ``identify`` ``end`` event: samples excited, largest |z − z_ref| (m), and why
+        the excitation stopped early (``None``: it ran to its end)."""
+        self.event(
+            t_s,
+            "identify",
+            action="end",
+            samples=samples,
+            max_excursion_m=max_excursion_m,
+            aborted=aborted,
+        )
+
     def report(self, report: dict[str, Any]) -> None:
         self.writer.write("/drop_report", time.monotonic(), dict(report))
 
