@@ -27,7 +27,7 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 __all__ = ["add_arguments", "identify_logs", "run"]
 
@@ -55,7 +55,7 @@ def identify_logs(
     *,
     config: Any = None,
     vaf_tolerance: float = 0.1,
-    validate_on: str = "dz",
+    validate_on: Literal["z", "dz"] = "dz",
 ) -> tuple[dict[str, Any], Any]:
     """Identify and design from ``logs``; returns (the design file document, the design).
 
