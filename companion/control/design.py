@@ -296,8 +296,8 @@ def load_design_file(
     if made_for is not None and made_for != mode:
         raise ConfigError(
             f"DOB design file {path} was made for the {made_for} mode; the daemon runs "
-            f"control.mode = {mode!r} (identify the vehicle in this mode, or set control.mode "
-            f"= {made_for!r})"
+            f"control.mode = {str(mode)!r} (identify the vehicle in this mode, or set "
+            f"control.mode = {str(made_for)!r})"
         )
     entry = data.get(mode)
     if entry is None:
