@@ -34,7 +34,8 @@ CONFIG = {"vehicle": "drone1", "rate_hz": 100, "dob": {"mode": "thrust", "limit"
 
 
 def sample_messages(n: int, t0_s: float = 100.0) -> list[tuple[str, float, dict[str, Any]]]:
-    """n control ticks of /pose, /telemetry, /setpoint, /dob plus one event and report."""
+    """n control ticks of /pose, /telemetry, /setpoint, /dob, /excitation (the first 50) plus
+    one event and report."""
     out: list[tuple[str, float, dict[str, Any]]] = []
     for k in range(n):
         t = t0_s + 0.01 * k
@@ -108,6 +109,15 @@ def sample_messages(n: int, t0_s: float = 100.0) -> list[tuple[str, float, dict[
                 },
             )
         )
+        if k < 50:  # an identification excitation over the first 50 ticks
+            r = 0.03 if (k // 7) % 2 else -0.03
+            out.append(
+                (
+                    "/excitation",
+                    t,
+                    {"t_s": t, "seq": k, "r": r, "u": 0.01 + r, "z_m": z, "u_a1": 0.01},
+                )
+            )
         if k == n // 2:
             out.append(("/event", t, {"t_s": t, "kind": "drop_command", "mass_kg": 0.095}))
     out.append(
@@ -155,6 +165,7 @@ def test_flightlog_schemas_valid() -> None:
         "/telemetry",
         "/setpoint",
         "/dob",
+        "/excitation",
         "/event",
         "/drop_report",
     )
