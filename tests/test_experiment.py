@@ -301,3 +301,49 @@ def test_experiment_sim_position_mode(tmp_path: Path) -> None:
     l2 = {(c["dob"], c["method"]): c["l2_m"] for c in rep["cases"]}
     assert l2[("standard", None)] < 0.35 * l2[("none", None)]
     assert l2[("hybrid", "lifted")] < 0.5 * l2[("standard", None)]
+
+
+@pytest.mark.train
+def test_experiment_a_failing_method_is_reported_and_the_others_fly(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A learning-filter method whose design fails (here ``paper``, made to raise the H∞
+    reconstruction's DesignError) is reported failed in its cases and ratios; the run
+    completes and flies the other method."""
+    pytest.importorskip("torch")
+    import companion.control.learning as learning
+    from companion.errors import DesignError
+    from companion.experiment.pipeline import ExperimentConfig, run_experiment
+
+    real = learning.design_learning_filter
+
+    def failing(method: str, *args: Any, **kwargs: Any) -> Any:
+        if method == "paper":
+            raise DesignError("no stabilising controller rebuilt from R, S: test")
+        return real(method, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(learning, "design_learning_filter", failing)
+    cfg = ExperimentConfig(
+        out_dir=tmp_path / "out",
+        masses=[0.1],
+        stack="sim",
+        methods=["paper", "lifted"],
+        n_dataset=12,
+        train_iterations=30,
+        excitation=ExcitationConfig(duration_s=30.0),
+        progress=False,
+    )
+    rep = run_experiment(cfg)
+    assert list(rep["failed_methods"]) == ["paper"]
+    assert "no stabilising controller" in rep["failed_methods"]["paper"]
+    assert rep["methods"] == ["lifted"]
+    by = {(c["dob"], c["method"]): c for c in rep["cases"]}
+    assert by[("hybrid", "paper")]["failed"] is True
+    assert by[("hybrid", "paper")]["l2_m"] is None
+    assert by[("hybrid", "lifted")]["l2_m"] > 0
+    assert rep["design"]["learning_filters"]["paper"]["failed"] is True
+    ratios = {r["method"]: r for r in rep["ratios"]}
+    assert ratios["paper"]["failed"] is True
+    assert ratios["paper"]["hybrid_over_standard_l2_m"] is None
+    assert ratios["lifted"]["hybrid_over_standard_l2_m"] > 0
+    assert "hybrid (paper) FAILED" in (tmp_path / "out" / "table.txt").read_text()
