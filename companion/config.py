@@ -186,6 +186,9 @@ class IdentifyConfig(_Model):
     max_excursion_m: float = Field(0.3, gt=0.0, le=2.0)
     #: PRBS: each level is held for 1..this many samples.
     prbs_max_hold: int = Field(30, ge=1, le=1000)
+    #: After the excitation the reply waits up to this long for the steady hover again (so
+    #: the next command finds the vehicle settled; the reply's ``settled`` says whether), s.
+    settle_timeout_s: float = Field(10.0, ge=0.0, le=120.0)
 
 
 class ReleaseConfig(_Model):

@@ -8,6 +8,8 @@ import argparse
 import json
 import subprocess
 import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -47,7 +49,8 @@ def test_identify_daemon_flies_the_excitation_and_logs_it(tmp_path: Path) -> Non
     """Take off, ``identify --duration-s 6`` (standard DOB running): the reply gives the log
     and the figures (600 samples, ±0.03, excursion within the bound); the log holds the
     excitation between its events, and ``companion identify`` makes a design from it. An
-    amplitude above the mode's maximum is refused ``invalid_argument``; the vehicle lands."""
+    amplitude above the mode's maximum is refused ``invalid_argument``; a mocap dropout (a
+    failsafe) stops a second excitation (``aborted``, figures included); the vehicle lands."""
     with running_sitl() as sitl, running_daemon(sitl, tmp_path) as d:
         rc, rep = d.mission("takeoff", "1.0", timeout_s=90)
         assert rc == 0, rep
@@ -63,14 +66,27 @@ def test_identify_daemon_flies_the_excitation_and_logs_it(tmp_path: Path) -> Non
         assert rep["dob"] == "standard"
         assert 0.0 < rep["max_excursion_m"] < rep["excursion_limit_m"]
         assert rep["duration_s"] == pytest.approx(6.0)
+        assert rep["settled"] is True  # the reply waited for the steady hover again
         st = d.status()
         assert st["busy"] is None
         assert st["controlling"] is True
+        # a failsafe (1 s without mocap) stops a running excitation: aborted, with its figures
+        with ThreadPoolExecutor(1) as pool:
+            running = pool.submit(d.mission, "identify", "--duration-s", "20", timeout_s=60)
+            time.sleep(3.0)
+            d.fault({"fault": "mocap_dropout", "duration_s": 1.0})
+            rc, ab = running.result()
+        assert rc == 1, ab
+        assert ab["code"] == "aborted", ab
+        assert "excitation stopped" in ab["error"]
+        assert 100 < ab["samples"] < ab["samples_planned"] == 2000
         rc, rep_land = d.mission("land", timeout_s=90)
         assert rc == 0, rep_land
     log = Path(rep["log"])
     found = excitations_from_log(log)
-    assert len(found) == 1
+    assert len(found) == 2
+    assert found[1].end["aborted"] is not None
+    assert found[1].record.u.size == ab["samples"]
     x = found[0]
     assert x.record.u.size == 600
     assert x.start["signal"] == "prbs"
@@ -85,4 +101,4 @@ def test_identify_daemon_flies_the_excitation_and_logs_it(tmp_path: Path) -> Non
     assert identify_cli.run(args) == 0
     doc = json.loads(out.read_text())
     assert doc["mode"] == "thrust"
-    assert doc["sources"][0]["samples"] == 600
+    assert [src["used"] for src in doc["sources"]] == [True, False]  # the aborted one is short

@@ -178,10 +178,25 @@ class IdentificationFlight:
                     max_excursion_m=st.excursion_m,
                     aborted=st.aborted,
                 )
+            figures["settled"] = await self._settle() if st.aborted is None else False
         if st.aborted is not None:
             log.warning("identify: stopped after %d samples: %s", st.samples, st.aborted)
             return {**aborted(f"excitation stopped: {st.aborted}"), **figures}
         return {"accepted": True, "completed": True, "code": ReplyCode.OK, "error": None, **figures}
+
+    async def _settle(self) -> bool:
+        """Wait (up to ``identify.settle_timeout_s``) for the steady hover after the
+        excitation; whether it came. Stops early on a failsafe or a loss of control."""
+        deadline = time.monotonic() + self.config.identify.settle_timeout_s
+        while not self.hover.hovering:
+            if (
+                time.monotonic() >= deadline
+                or self.failsafe.reason is not None
+                or not self.sequencer.controlling
+            ):
+                return False
+            await asyncio.sleep(_POLL_S)
+        return True
 
     async def _wait(self) -> None:
         """Until the injection ends; stops it on a failsafe, a loss of control, or when the

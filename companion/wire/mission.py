@@ -287,6 +287,9 @@ class IdentifyReply(Reply):
         default=None, description="largest |z − z_ref| during the excitation, m"
     )
     excursion_limit_m: float | None = Field(default=None, description="abort bound, m")
+    settled: bool | None = Field(
+        default=None, description="the vehicle hovered steadily again before the reply"
+    )
 
 
 class StatusReply(Reply):
