@@ -78,7 +78,7 @@ def test_identify_daemon_flies_the_excitation_and_logs_it(tmp_path: Path) -> Non
             rc, ab = running.result()
         assert rc == 1, ab
         assert ab["code"] == "aborted", ab
-        assert "excitation stopped" in ab["error"]
+        assert "failsafe stale_mocap" in ab["error"]
         assert 100 < ab["samples"] < ab["samples_planned"] == 2000
         rc, rep_land = d.mission("land", timeout_s=90)
         assert rc == 0, rep_land

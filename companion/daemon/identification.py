@@ -167,6 +167,9 @@ class IdentificationFlight:
                 seq.stop_injection("the identify command ended")  # cancelled: stop exciting
                 st = seq.injection
                 assert st is not None
+                stopped = st.aborted
+                if stopped is not None and self.failsafe.reason is not None:
+                    stopped = f"{stopped} (failsafe {self.failsafe.reason})"
                 figures.update(
                     samples=st.samples,
                     duration_s=st.samples * dt_s,
@@ -176,12 +179,12 @@ class IdentificationFlight:
                     time.monotonic(),
                     samples=st.samples,
                     max_excursion_m=st.excursion_m,
-                    aborted=st.aborted,
+                    aborted=stopped,
                 )
-            figures["settled"] = await self._settle() if st.aborted is None else False
-        if st.aborted is not None:
-            log.warning("identify: stopped after %d samples: %s", st.samples, st.aborted)
-            return {**aborted(f"excitation stopped: {st.aborted}"), **figures}
+            figures["settled"] = await self._settle() if stopped is None else False
+        if stopped is not None:
+            log.warning("identify: stopped after %d samples: %s", st.samples, stopped)
+            return {**aborted(f"excitation stopped: {stopped}"), **figures}
         return {"accepted": True, "completed": True, "code": ReplyCode.OK, "error": None, **figures}
 
     async def _settle(self) -> bool:
