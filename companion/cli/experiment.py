@@ -62,7 +62,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--default-method", choices=_METHODS, default="lifted", help="the headline method")
     a("--dataset-size", type=int, default=85, help="drops in the dataset (paper: 85)")
     a("--iterations", type=int, default=400, help="training iterations (full-batch Adam)")
-    a("--excitation", choices=("prbs", "chirp"), default="prbs", help="identification input")
+    a("--excitation", choices=("prbs", "multisine", "chirp"), default="prbs",
+      help="identification input")  # fmt: skip
     a("--parallel", type=int, default=2, help="full stack: flights at a time")
     a("--no-figures", action="store_true", help="skip the PNG figures")
     a("--no-progress", action="store_true", help="no progress bars")
