@@ -1,4 +1,5 @@
-"""Mission API server: zenoh queryables ``companion/<vehicle>/{takeoff,drop,goto,land,status}``
+"""Mission API server: zenoh queryables
+``companion/<vehicle>/{takeoff,drop,goto,identify,land,status}``
 (and ``debug_stall`` when the daemon enables it).
 
 The wire format is :mod:`companion.wire.mission`. Each query goes through, in order:
@@ -78,8 +79,8 @@ __all__ = ["MissionApiServer", "MissionHandler", "mission_key", "printable"]
 
 _log = logging.getLogger(__name__)
 
-#: Commands served; ``goto`` is optional for the handler.
-SERVED_COMMANDS: tuple[str, ...] = ("takeoff", "drop", "goto", "land", "status")
+#: Commands served; ``goto`` and ``identify`` are optional for the handler.
+SERVED_COMMANDS: tuple[str, ...] = ("takeoff", "drop", "goto", "identify", "land", "status")
 #: Refusals logged in full per period; the rest are counted and summarised.
 REFUSALS_LOGGED_PER_PERIOD: Final = 10
 REFUSAL_LOG_PERIOD_S: Final = 10.0

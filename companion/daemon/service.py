@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.config import CompanionConfig
-from companion.control.design import design_for_mode
+from companion.control.design import design_for_mode, load_design_file
 from companion.control.law import ControlLaw
 from companion.daemon import preflight
 from companion.daemon.auth import authenticator_from_config
@@ -52,6 +52,7 @@ from companion.daemon.drop import DropSequence, LearningSignalSource
 from companion.daemon.failsafe import Failsafe
 from companion.daemon.flight_vehicle import MavsdkFlightVehicle
 from companion.daemon.hover import HoverDetector
+from companion.daemon.identification import IdentificationFlight
 from companion.daemon.mission_api import MissionApiServer
 from companion.daemon.mocap_input import MocapInput
 from companion.daemon.offboard import OffboardEntry
@@ -117,6 +118,11 @@ class CompanionService(AsyncResource):
         authenticator = authenticator_from_config(
             cfg.auth, vehicle=cfg.vehicle.name, state_dir=cfg.state_directory
         )
+        if cfg.control.design_file is not None:
+            # Refuse a design made for another mode or sample time before anything connects.
+            load_design_file(
+                cfg.control.design_file, cfg.control.mode, dt_s=cfg.control.sample_time_s
+            )
         session = open_session(
             listen=cfg.zenoh.listen, connect=cfg.zenoh.connect, extra_json5=cfg.zenoh.extra
         )
@@ -253,6 +259,16 @@ class CompanionService(AsyncResource):
             payload=payload,
             slot=slot,
             drops=drops,
+            identification=IdentificationFlight(
+                config=cfg,
+                link=link,
+                sequencer=sequencer,
+                failsafe=failsafe,
+                hover=hover,
+                slot=slot,
+                recorder=recorder,
+                log_path=self.log_path,
+            ),
             watchdog=watchdog,
             recorder=recorder,
             log_path=self.log_path,

@@ -33,8 +33,9 @@ class _Writer(Protocol):
 class FlightRecorder:
     """Writes through ``writer`` (a :class:`~companion.flightlog.FlightLogWriter`, or the
     in-process flights' in-memory log); as the flight sequencer's recorder it logs
-    ``/setpoint`` (commanded frames only), ``/dob``, ``/pose`` and a ``limit`` event whenever a
-    limit starts or stops firing — the same topics and fields in the daemon and in-process."""
+    ``/setpoint`` (commanded frames only), ``/dob``, ``/pose``, ``/excitation`` (the frames of
+    an identification excitation) and a ``limit`` event whenever a limit starts or stops
+    firing — the same topics and fields in the daemon and in-process."""
 
     def __init__(self, writer: _Writer) -> None:
         self.writer = writer
@@ -42,6 +43,27 @@ class FlightRecorder:
 
     def event(self, t_s: float, kind: str, **fields: Any) -> None:
         self.writer.write("/event", t_s, {"t_s": t_s, "kind": kind, **fields})
+
+    def excitation_start(self, t_s: float, **fields: Any) -> None:
+        """The ``identify`` ``start`` event of an identification excitation: ``mode``,
+        ``signal``, ``amplitude``, ``duration_s``, ``samples``, ``sample_time_s``,
+        ``hover_thrust`` (the one the law uses), ``dob``, ``z_ref_m``, ``max_excursion_m``,
+        ``seed``; what ``companion identify`` reads back with the ``/excitation`` samples."""
+        self.event(t_s, "identify", action="start", **fields)
+
+    def excitation_end(
+        self, t_s: float, *, samples: int, max_excursion_m: float, aborted: str | None
+    ) -> None:
+        """The ``identify`` ``end`` event: samples excited, largest |z − z_ref| (m), and why
+        the excitation stopped early (``None``: it ran to its end)."""
+        self.event(
+            t_s,
+            "identify",
+            action="end",
+            samples=samples,
+            max_excursion_m=max_excursion_m,
+            aborted=aborted,
+        )
 
     def report(self, report: dict[str, Any]) -> None:
         self.writer.write("/drop_report", time.monotonic(), dict(report))
@@ -58,6 +80,14 @@ class FlightRecorder:
             self.writer.write("/setpoint", t, out.setpoint.to_log())
         self.writer.write("/dob", t, out.dob.to_log())
         self.log_limits(t, out)
+
+    def on_excitation(self, frame: _Frame, u: float, z_m: float, r: float, u_a1: float) -> None:
+        t = frame.t_s
+        self.writer.write(
+            "/excitation",
+            t,
+            {"t_s": t, "seq": frame.pose.seq, "r": r, "u": u, "z_m": z_m, "u_a1": u_a1},
+        )
 
     def log_limits(self, t_s: float, out: ControlOutput) -> None:
         """A ``limit`` event (``state`` on/off) for each limit that started or stopped."""
