@@ -31,6 +31,7 @@ def test_identify_daemon_refuses_a_design_of_the_other_mode_at_start(tmp_path: P
     cfg.write_text(
         f'[control]\nmode = "position"\ndesign_file = "{design}"\n'
         f'[log]\ndirectory = "{tmp_path / "logs"}"\n[state]\ndirectory = "{tmp_path / "st"}"\n'
+        "[auth]\nrequired = false\n"
     )
     p = subprocess.run(
         [sys.executable, "-m", "companion", "run", "--config", str(cfg)],

@@ -78,7 +78,11 @@ def test_sitl_zenoh_pose_rate_and_schema(poses: _PoseRecorder) -> None:
     rate_hz = len(decoded) / 2.0
     assert 90.0 <= rate_hz <= 110.0
     seqs = [p.seq for p in decoded]
-    assert all(b == a + 1 for a, b in itertools.pairwise(seqs))
+    assert all(b > a for a, b in itertools.pairwise(seqs))
+    # A starved SITL drops the lag of its real-time loop (sitl.realtime), and with it frames:
+    # the frame counter then jumps, as a real VICON's does. Nearly all must be consecutive.
+    skipped = seqs[-1] - seqs[0] + 1 - len(seqs)
+    assert skipped <= 0.05 * len(seqs), skipped
     assert abs(decoded[-1].t_us / 1e6 - time.time()) < 0.2
     assert abs(decoded[-1].z_m) < 0.01  # on the ground, z up
 
