@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import os
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -48,8 +48,8 @@ __all__ = [
     "default_log_directory",
     "default_state_directory",
     "load_config",
+    "merge_tables",
 ]
-
 
 
 class _Model(BaseModel):
@@ -118,6 +118,10 @@ class ControlConfig(_Model):
     #: Q-filter cut-off for a position-mode P̂ identified by ``companion experiment``, hertz
     #: (the built-in position design keeps the paper's eq. (34) Q).
     position_q_cutoff_hz: float = Field(2.0, gt=0.0, le=20.0)
+    #: A hybrid drop is refused (``rate_mismatch``) when the measured mocap rate is further
+    #: than this fraction from the design's 1/Ts: the DOB and the learning signal are
+    #: discrete-time filters of that sample time (0.05: 95–105 Hz for Ts = 0.01 s).
+    sample_rate_tolerance: float = Field(0.05, gt=0.0, lt=1.0)
     #: Vehicle mass with payload used by the built-in thrust-mode model, kg.
     vehicle_mass_kg: float = Field(1.35, gt=0.0)
     #: xy position hold of the thrust mode (PX4 MPC_XY_* defaults).
@@ -161,6 +165,12 @@ class HoverConfig(_Model):
     #: for steady_s), so this is only a floor.
     settle_s: float = Field(0.0, ge=0.0)
     takeoff_timeout_s: float = Field(30.0, gt=0.0)
+    #: A drop waits this long for a steady hover (then refuses ``not_hovering``), seconds.
+    drop_wait_s: float = Field(10.0, ge=0.0, le=120.0)
+    #: A drop whose DOB differs from the running one switches it in the hover first; the
+    #: estimate the DOB held fades out over this time when it is switched off (bumpless),
+    #: and the hover must then be steady again before the release, seconds.
+    dob_switch_ramp_s: float = Field(1.0, ge=0.0, le=10.0)
     #: Speed of the hold point along a ``goto`` leg, m/s.
     goto_speed_m_s: float = Field(0.5, gt=0.0, le=5.0)
 
@@ -241,6 +251,26 @@ class PredictorConfig(_Model):
     #: Learning-signal cache directory; ``None``: ``$STATE_DIRECTORY/learning_signals``, else
     #: ``$XDG_CACHE_HOME/companion/learning_signals`` (``~/.cache/companion/...``).
     cache_dir: Path | None = None
+    #: ``manifest.json`` of ``companion learn`` (``DIR/companion.toml`` names it): weights,
+    #: cached signals and design are checked against it at start, and a hybrid drop is
+    #: refused ``unsupported`` naming any mismatch. ``None``: no binding check beyond the
+    #: weights' own mode.
+    manifest: Path | None = None
+    #: After each completed hybrid drop, refine that mass's cached learning signal from the
+    #: logged tracking error (iterative learning, ``companion.predictor.refine``).
+    refine_after_drop: bool = False
+    #: Learning gain γ of the refinement step ``d_l ← d_l + γ·L{e}`` (0 < γ ≤ 1).
+    refine_gain: float = Field(0.5, gt=0.0, le=1.0)
+    #: Largest change of any d_l sample in one refinement, as a fraction of the DOB output's
+    #: magnitude limit (``limits.*dob_max_abs*``).
+    refine_max_step: float = Field(0.25, gt=0.0, le=1.0)
+    #: A refinement is reverted when the next drop at that mass has an l2 above
+    #: ``refine_revert_ratio`` × the previous drop's plus ``refine_noise_m`` (metres).
+    refine_revert_ratio: float = Field(1.1, ge=1.0)
+    refine_noise_m: float = Field(0.003, ge=0.0)
+    #: A mass with no refinement of its own takes the corrections of refined masses within
+    #: this distance (scaled by the mass ratio, weighted by closeness), kg.
+    refine_neighbour_kg: float = Field(0.02, ge=0.0)
 
 
 class AuthConfig(_Model):
@@ -308,6 +338,7 @@ class CompanionConfig(_Model):
             max_tilt_deg=lim.max_tilt_deg,
             default_alt_m=self.hover.default_alt_m,
             window_s=self.payload.window_s,
+            dob_off_ramp_s=self.hover.dob_switch_ramp_s,
         )
 
     def snapshot(self) -> dict[str, Any]:
@@ -342,36 +373,68 @@ def default_log_directory(env: dict[str, str] | None = None) -> Path:
     return Path(base) / "companion" / "logs"
 
 
-def load_config(path: str | Path | None) -> CompanionConfig:
-    """Load and validate a TOML config; ``None`` gives the defaults (built-in SITL).
+#: Path-valued keys resolved relative to the file that sets them.
+_RELATIVE_PATH_KEYS = (
+    ("control", "design_file"),
+    ("predictor", "weights"),
+    ("predictor", "cache_dir"),
+    ("predictor", "manifest"),
+)
 
-    Raises :class:`~companion.errors.ConfigError` naming the file and the offending field.
-    """
-    if path is None:
-        return CompanionConfig()
-    p = Path(path)
+
+def _read_toml(p: Path) -> dict[str, Any]:
     try:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
     except OSError as exc:
         raise ConfigError(f"cannot read config {p}: {exc}") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config {p} is not valid TOML: {exc}") from exc
+    for section, key in _RELATIVE_PATH_KEYS:
+        table = data.get(section)
+        if isinstance(table, dict) and isinstance(table.get(key), str):
+            value = Path(table[key]).expanduser()
+            if not value.is_absolute():
+                table[key] = str((p.parent / value).resolve())
+    return data
+
+
+def merge_tables(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """``over`` merged into ``base`` key by key (tables recursively, other values replaced).
+
+    >>> merge_tables({"a": {"x": 1, "y": 2}, "b": 1}, {"a": {"y": 3}})
+    {'a': {'x': 1, 'y': 3}, 'b': 1}
+    """
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), dict):
+            out[k] = merge_tables(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def load_config(path: str | Path | Sequence[str | Path] | None) -> CompanionConfig:
+    """Load and validate a TOML config; ``None`` (or an empty list) gives the defaults.
+
+    Several files are merged key by key in order (later files win; tables merge, other values
+    are replaced), e.g. a base config and the ``companion.toml`` fragment of ``companion
+    learn``. Relative paths (design file, predictor weights, cache, manifest) are relative to
+    the file that sets them. Raises :class:`~companion.errors.ConfigError` naming the files
+    and the offending field.
+    """
+    if path is None:
+        return CompanionConfig()
+    paths = [Path(path)] if isinstance(path, str | Path) else [Path(p) for p in path]
+    if not paths:
+        return CompanionConfig()
+    data: dict[str, Any] = {}
+    for p in paths:
+        data = merge_tables(data, _read_toml(p))
+    names = ", ".join(str(p) for p in paths)
     try:
         cfg = CompanionConfig.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(f"invalid config {p}: {exc}") from exc
-    if cfg.control.design_file is not None and not cfg.control.design_file.is_absolute():
-        design = (p.parent / cfg.control.design_file).resolve()
-        cfg = cfg.model_copy(
-            update={"control": cfg.control.model_copy(update={"design_file": design})}
-        )
-    rel = {
-        k: (p.parent / v).resolve()
-        for k, v in (("weights", cfg.predictor.weights), ("cache_dir", cfg.predictor.cache_dir))
-        if v is not None and not v.is_absolute()
-    }
-    if rel:
-        cfg = cfg.model_copy(update={"predictor": cfg.predictor.model_copy(update=rel)})
+        raise ConfigError(f"invalid config {names}: {exc}") from exc
     if not math.isfinite(cfg.payload.capacity_kg):
-        raise ConfigError(f"invalid config {p}: payload.capacity_kg must be finite")
+        raise ConfigError(f"invalid config {names}: payload.capacity_kg must be finite")
     return cfg

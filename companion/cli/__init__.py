@@ -19,6 +19,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "dataset": ("companion.cli.dataset", "fly or read the drop dataset"),
     "train": ("companion.cli.train", "train the disturbance predictor (needs torch)"),
     "precompute": ("companion.cli.precompute", "fill the learning-signal cache"),
+    "learn": ("companion.cli.learn", "fit predictor and learning signals to logged drops"),
     "report": ("companion.cli.report", "print drop metrics and plots from an MCAP log"),
     "bench": ("companion.bench.hot_path", "measure the daemon's hot path over the SITL"),
     "experiment": ("companion.cli.experiment", "reproduce the paper's section 4 experiment"),

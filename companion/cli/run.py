@@ -1,4 +1,8 @@
-"""``companion run [--config FILE]``: the daemon until SIGTERM/SIGINT.
+"""``companion run [--config FILE ...]``: the daemon until SIGTERM/SIGINT.
+
+``--config`` may be given more than once: the files are merged key by key, later files win
+(``companion run --config base.toml --config fit/companion.toml`` flies what ``companion
+learn`` fitted with the base config's links and directories).
 
 On SIGTERM control goes back to the autopilot (offboard stop → hold), the flight log is
 finished and the process exits, within 2 s. Under systemd (``Type=notify``) it sends
@@ -24,7 +28,13 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", type=Path, default=None, help="TOML config (default: SITL)")
+    parser.add_argument(
+        "--config",
+        type=Path,
+        action="append",
+        default=None,
+        help="TOML config (repeatable: merged key by key, later files win; default: SITL)",
+    )
 
 
 def learning_source(cfg: CompanionConfig) -> LearningSignalSource | None:

@@ -49,6 +49,7 @@ __all__ = [
     "XyHoldGains",
 ]
 
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class XyHoldGains:
     """The thrust mode's xy position hold: P on position (1/s), PID on velocity (1/s², 1/s³ and
@@ -70,7 +71,9 @@ class LawConfig:
     limits of d̂ in DOB-channel units (normalised thrust or metres); ``thrust_min`` /
     ``thrust_max``: the collective thrust command's limits (normalised 0..1);
     ``max_tilt_deg``: the xy hold's tilt limit; ``default_alt_m``: the altitude reference
-    before one is set (m); ``window_s``: the drop window recorded from the release (s). Built by
+    before one is set (m); ``window_s``: the drop window recorded from the release (s);
+    ``dob_off_ramp_s``: switching the DOB off fades out the estimate it held over this time
+    (s; 0: at once) so the command does not step. Built by
     :meth:`companion.config.CompanionConfig.law_config`, which holds the defaults.
     """
 
@@ -82,6 +85,7 @@ class LawConfig:
     max_tilt_deg: float
     default_alt_m: float
     window_s: float
+    dob_off_ramp_s: float
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -215,9 +219,7 @@ class ControlLaw:
     thrust mode only).
     """
 
-    def __init__(
-        self, config: LawConfig, design: DobDesign, *, hover_thrust: float = 0.5
-    ) -> None:
+    def __init__(self, config: LawConfig, design: DobDesign, *, hover_thrust: float = 0.5) -> None:
         if design.mode != config.mode:
             raise ValueError(f"design is for {design.mode!r}, config mode is {config.mode!r}")
         self.config = config
@@ -254,6 +256,11 @@ class ControlLaw:
         self._max_gap_samples = max(2, round(1.0 / self.dt_s))
         #: Mocap frames that never reached :meth:`step` (gaps in ``seq``), counted.
         self.missed_samples = 0
+        #: The DOB estimate held when the DOB was switched off, fading to 0 by ``_hold_step``
+        #: per sample (DOB-channel units): subtracted from C's output like d̂_a was.
+        self._hold = 0.0
+        self._hold_step = 0.0
+        self._last_d_a = 0.0
 
     # ---------------------------------------------------------------- references and resets
     def set_reference(self, *, z_ref_m: float, x_m: float, y_m: float, yaw_deg: float) -> None:
@@ -287,7 +294,10 @@ class ControlLaw:
         zero state (d̂ = 0, the command continuous). ``standard`` ↔ ``hybrid`` keeps the
         observer running as it is (same M, Q and state, so the offset it has absorbed stays
         in the command): the hybrid DOB only adds d̂_l, which :meth:`begin_drop` loads and
-        starts; going back to ``standard`` stops d̂_l. ``none`` switches the observer off.
+        starts; going back to ``standard`` stops d̂_l. ``none`` switches the observer off and
+        keeps the estimate it held in the command, fading it out linearly over
+        ``dob_off_ramp_s`` (C — the altitude controller, or the autopilot's in position
+        mode — takes it over meanwhile); :attr:`dob_switch_done` says when it has gone.
         """
         if dob == self.dob_mode:
             return
@@ -297,6 +307,16 @@ class ControlLaw:
             self._dob.stop_learning_signal()
         if was == "none" and dob != "none":
             self._enable_dob(self._last_z if self._last_z is not None else self.z_ref_m)
+        elif dob == "none":
+            self._hold += self._last_d_a
+            self._last_d_a = 0.0
+            n = max(1, round(self.config.dob_off_ramp_s / self.dt_s))
+            self._hold_step = abs(self._hold) / n if self.config.dob_off_ramp_s > 0 else math.inf
+
+    @property
+    def dob_switch_done(self) -> bool:
+        """No estimate of a DOB switched off is still fading out of the command."""
+        return self._hold == 0.0
 
     def _enable_dob(self, z_m: float) -> None:
         """Start the observer in deviation variables about an operating point. Thrust mode:
@@ -306,6 +326,7 @@ class ControlLaw:
         reference): an altitude offset at the switch-on is then a disturbance the DOB removes,
         instead of an operating point it would hold."""
         self._dob.reset()
+        self._last_d_a = 0.0
         self._u_op = self._last_u_a1
         self._z_op = self._u_op if self.mode == "position" else z_m
 
@@ -379,15 +400,24 @@ class ControlLaw:
                 limits.append("anti_windup")
         else:
             u_a1 = self.z_ref_m
-        self._last_u_a1 = u_a1
+        # the command C's output stands for: minus what a switched-off DOB still holds
+        u_cmd = u_a1
+        if self._hold != 0.0:
+            u_cmd = u_a1 - self._hold
+            step = min(abs(self._hold), self._hold_step)
+            self._hold = (
+                0.0 if step >= abs(self._hold) else self._hold - math.copysign(step, self._hold)
+            )
+        self._last_u_a1 = u_cmd
         if self.dob_mode == "none":
             d_o = d_l = d_a = 0.0
-            u_a2 = u_a1
+            u_a2 = u_cmd
             dob_limited = False
         else:
-            s: DobSample = self._dob.step(z_m - self._z_op, u_a1 - self._u_op)
+            s: DobSample = self._dob.step(z_m - self._z_op, u_cmd - self._u_op)
             d_o, d_l, d_a, dob_limited = s.d_hat_o, s.d_hat_l, s.d_hat_a, bool(s.limited)
-            u_a2 = u_a1 - d_a
+            u_a2 = u_cmd - d_a
+            self._last_d_a = d_a
         if dob_limited:
             limits.append("dob")
         yaw_rad = math.radians(self.yaw_deg)

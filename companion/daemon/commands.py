@@ -264,4 +264,18 @@ class MissionCommands:
                 "pings_withheld": self.watchdog.pings_withheld,
             },
             "autopilot_thrust": link.autopilot_thrust,
+            "learning": self._learning_status(),
+        }
+
+    def _learning_status(self) -> dict[str, Any]:
+        """The hybrid DOB's learning source: usable or why not, and the refinements per mass."""
+        src = self.drops.learning
+        if src is None:
+            return {"available": False, "refusal": "no learning-signal provider"}
+        return {
+            "available": src.refusal() is None,
+            "refusal": src.refusal(),
+            "refine_after_drop": self.config.predictor.refine_after_drop,
+            "refinements": src.refinements(),
+            "last_refinements": self.drops.refinement_log[-5:],
         }

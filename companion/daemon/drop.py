@@ -9,10 +9,29 @@ Order of the checks (the first failing one is the refusal code, nothing moves):
    drop → else ``payload_unknown`` (never confirmed attached);
 4. no failsafe active → else ``failsafe``;
 5. armed → ``not_armed``; the daemon is in control and the autopilot in offboard (GUIDED) →
-   ``not_offboard``; hovering steadily within tolerance → ``not_hovering``;
-6. the learning-filter method is known → ``invalid_argument``; for ``hybrid`` the learning
-   signal is available → else ``unsupported`` (no provider) or ``invalid_mass`` (mass out of
-   the predictor's range) — never a fake signal.
+   ``not_offboard``;
+6. the DOB setting and the learning-filter method are known → ``invalid_argument``; for
+   ``hybrid``: a learning-signal provider whose predictor, signals and design belong together
+   (mode, design hash, weights, signal key; :meth:`LearningSignalSource.refusal`) → else
+   ``unsupported`` naming the mismatch; the measured mocap rate within
+   ``control.sample_rate_tolerance`` of the design's 1/Ts → else ``rate_mismatch`` (the DOB
+   and d̂_l are discrete-time at Ts; an unmeasured rate is refused too);
+7. then, holding the command slot, the drop waits up to ``hover.drop_wait_s`` for a steady
+   hover → else ``not_hovering``. A requested DOB that differs from the running one is
+   switched in that hover (``none`` → ``standard``/``hybrid`` starts the observer at zero
+   state; switching it off fades out the estimate it held over ``hover.dob_switch_ramp_s``),
+   and the hover must be steady again (``hover.steady_s``) before the release: the release
+   never coincides with a DOB switch. The hybrid DOB hovers as the standard one (they share
+   the observer); only d̂_l starts at the release;
+8. for ``hybrid`` the learning signal is obtained → else ``invalid_mass`` (mass out of the
+   predictor's range) or ``unsupported`` — never a fake signal.
+
+The reply says what ran: ``dob`` (the DOB of the release), ``dob_before`` (the one running
+when the drop was requested), ``hover_wait_s`` and ``dob_switch_s``.
+
+With ``predictor.refine_after_drop``, a completed hybrid drop hands its window to the learning
+source's ``after_drop`` in a worker thread (never on the control loop); the next drop waits for
+that refinement before it reads its signal.
 
 On acceptance (Algorithm 1): the learning signal is obtained first; ``release_pending`` is
 persisted (if that write fails the drop is refused ``internal`` and nothing is sent, so a
@@ -34,6 +53,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import math
 import time
@@ -58,6 +78,7 @@ from companion.errors import OutOfRangeError
 from companion.flight.sequencer import FlightSequencer
 from companion.flightlog.recorder import FlightRecorder
 from companion.metrics import compute_drop_metrics
+from companion.tasks import wait_until
 from companion.wire.mission import DobSetting, ReplyCode, aborted, refuse
 
 __all__ = ["METHODS", "DropSequence", "LearningSignalSource"]
@@ -70,9 +91,28 @@ _DOB_SETTINGS = frozenset(d.value for d in DobSetting)
 
 class LearningSignalSource(Protocol):
     """What the hybrid DOB needs: ``get(mass_kg, method) -> d_l`` (DOB-channel units, one
-    value per sample from the release). May compute on demand; called in a worker thread."""
+    value per sample from the release). May compute on demand; called in a worker thread.
+    ``refusal()``: why hybrid drops cannot fly now (cheap, on the event loop), or ``None``.
+    ``after_drop(...)``: refine from a completed hybrid drop's window (worker thread).
+    ``refinements()``: per-mass refinement summaries for ``status``."""
 
     def get(self, mass_kg: float, method: str) -> NDArray[np.float64]: ...
+
+    def refusal(self) -> str | None: ...
+
+    def after_drop(
+        self,
+        mass_kg: float,
+        method: str | None,
+        *,
+        t_s: NDArray[np.float64],
+        z_m: NDArray[np.float64],
+        z_ref_m: NDArray[np.float64],
+        t_release_s: float,
+        l2_m: float,
+    ) -> dict[str, Any] | None: ...
+
+    def refinements(self, method: str | None = None) -> list[dict[str, Any]]: ...
 
 
 class DropSequence:
@@ -93,6 +133,7 @@ class DropSequence:
         recorder: FlightRecorder,
         learning: LearningSignalSource | None,
         log_path: Path | None,
+        rate_hz: Callable[[], float] | None = None,
     ) -> None:
         self.config = config
         self.link = link
@@ -107,6 +148,13 @@ class DropSequence:
         self.recorder = recorder
         self.learning = learning
         self.log_path = log_path
+        #: The measured mocap rate (``MocapInput.rate_hz``: accepted frames over the last
+        #: second, NaN until known); ``None``: not measured, no rate check.
+        self.rate_hz = rate_hz
+        #: The refinement of the last hybrid drop, running in a worker thread.
+        self._refining: asyncio.Future[dict[str, Any] | None] | None = None
+        #: Per refined drop: what ``after_drop`` returned (or the error), newest last.
+        self.refinement_log: list[dict[str, Any]] = []
 
     def validate(self, mass_kg: Any, dob: str, method: str) -> dict[str, Any] | None:
         """The refusal for this request, or ``None`` if the drop may go ahead."""
@@ -147,27 +195,98 @@ class DropSequence:
             return refuse(
                 ReplyCode.NOT_OFFBOARD, f"not in offboard control (mode {st.flight_mode})"
             )
-        if not self.hover.hovering:
-            return refuse(
-                ReplyCode.NOT_HOVERING, "the vehicle is not hovering steadily within tolerance"
-            )
         if dob not in _DOB_SETTINGS:
             return refuse(ReplyCode.INVALID_ARGUMENT, f"unknown dob {dob!r}")
         if method not in METHODS:
             return refuse(ReplyCode.INVALID_ARGUMENT, f"unknown learning-filter method {method!r}")
-        if dob == "hybrid" and self.learning is None:
+        if dob == "hybrid":
+            return self._hybrid_refusal()
+        return None
+
+    def _hybrid_refusal(self) -> dict[str, Any] | None:
+        if self.learning is None:
             return refuse(
                 ReplyCode.UNSUPPORTED,
                 "hybrid DOB needs the learning-signal provider, which is unavailable",
             )
+        why = self.learning.refusal()
+        if why is not None:
+            return refuse(ReplyCode.UNSUPPORTED, f"hybrid DOB unavailable: {why}")
+        if self.rate_hz is not None:
+            want_hz = 1.0 / self.law.dt_s
+            tol = self.config.control.sample_rate_tolerance
+            have_hz = float(self.rate_hz())
+            if not math.isfinite(have_hz):
+                return refuse(
+                    ReplyCode.RATE_MISMATCH,
+                    f"the mocap rate is not measured yet; the DOB design needs {want_hz:g} Hz",
+                )
+            if abs(have_hz - want_hz) > tol * want_hz:
+                return refuse(
+                    ReplyCode.RATE_MISMATCH,
+                    f"mocap arrives at {have_hz:.1f} Hz, the DOB design's sample time "
+                    f"{self.law.dt_s:g} s needs {want_hz:g} Hz (± {100 * tol:g} %)",
+                )
         return None
 
-    def validate_again(self) -> dict[str, Any] | None:
-        """State checks repeated after the (possibly slow) learning-signal computation."""
+    def _in_control(self) -> dict[str, Any] | None:
         if self.failsafe.reason is not None:
             return refuse(ReplyCode.FAILSAFE, f"failsafe active: {self.failsafe.reason}")
         if not self.sequencer.controlling or self.link.state.flight_mode != "OFFBOARD":
             return refuse(ReplyCode.NOT_OFFBOARD, "offboard control lost while preparing the drop")
+        return None
+
+    async def _wait_hover(self, timeout_s: float) -> dict[str, Any] | None:
+        """Wait up to ``timeout_s`` for a steady hover; the refusal if none came (or control
+        was lost meanwhile)."""
+        try:
+            async with asyncio.timeout(timeout_s):
+                await wait_until(lambda: self.hover.hovering or self._in_control() is not None)
+        except TimeoutError:
+            pass
+        lost = self._in_control()
+        if lost is not None:
+            return lost
+        if not self.hover.hovering:
+            return refuse(
+                ReplyCode.NOT_HOVERING,
+                f"no steady hover within {timeout_s:g} s (|z − z_ref| ≤ "
+                f"{self.config.hover.tolerance_m:g} m, |vz| ≤ {self.config.hover.max_speed_m_s:g} "
+                f"m/s for {self.config.hover.steady_s:g} s)",
+            )
+        return None
+
+    async def _switch_dob(self, dob: DobSetting) -> dict[str, Any] | None:
+        """Switch the running DOB to the one the drop hovers with, then wait for the switch to
+        complete and for a steady hover again; the refusal if it did not settle."""
+        h = self.config.hover
+        hover_dob = DobSetting.STANDARD if dob == "hybrid" else dob
+        running = DobSetting.STANDARD if self.law.dob_mode == "hybrid" else self.law.dob_mode
+        if hover_dob == running:
+            return None
+        self.law.set_dob(hover_dob)
+        self.recorder.event(
+            time.monotonic(), "dob_switch", dob_from=running, dob_to=hover_dob, reason="drop"
+        )
+        log.info("drop: DOB %s → %s in the hover", running, hover_dob)
+        limit_s = h.dob_switch_ramp_s + h.steady_s + h.drop_wait_s
+        try:
+            async with asyncio.timeout(limit_s):
+                await wait_until(lambda: self.law.dob_switch_done or self._in_control() is not None)
+        except TimeoutError:
+            pass
+        # a hover that was steady across the switch must stay steady for steady_s after it
+        await asyncio.sleep(h.steady_s)
+        refusal = await self._wait_hover(h.drop_wait_s)
+        if refusal is not None:
+            refusal["error"] = f"after switching the DOB to {hover_dob}: {refusal['error']}"
+        return refusal
+
+    def validate_again(self) -> dict[str, Any] | None:
+        """State checks repeated after the (possibly slow) learning-signal computation."""
+        lost = self._in_control()
+        if lost is not None:
+            return lost
         if not self.hover.hovering:
             return refuse(
                 ReplyCode.NOT_HOVERING, "the vehicle stopped hovering while preparing the drop"
@@ -194,9 +313,7 @@ class DropSequence:
             return None, refuse(ReplyCode.UNSUPPORTED, "learning signal is empty or not finite")
         return arr, None
 
-    async def run(
-        self, mass_kg: Any, dob: DobSetting | None, method: str | None
-    ) -> dict[str, Any]:
+    async def run(self, mass_kg: Any, dob: DobSetting | None, method: str | None) -> dict[str, Any]:
         """Validate and, if accepted, execute one drop; returns the reply dict. ``dob`` /
         ``method`` ``None``: the config's ``control.dob`` / ``control.method``."""
         meth = method or self.config.control.method
@@ -206,15 +323,35 @@ class DropSequence:
             return refusal
         m = float(mass_kg)
         with self.slot.hold("drop"):
+            t0 = time.monotonic()
+            dob_before = self.law.dob_mode
+            refusal = await self._wait_hover(self.config.hover.drop_wait_s)
+            if refusal is not None:
+                return refusal
+            t_hover = time.monotonic()
+            refusal = await self._switch_dob(dob)
+            if refusal is not None:
+                return refusal
+            t_switch = time.monotonic()
             d_l: NDArray[np.float64] | None = None
             if dob == "hybrid":
+                if self._refining is not None:  # the previous drop's refinement first
+                    with contextlib.suppress(Exception):
+                        await self._refining
                 d_l, refusal = await self._learning_signal(m, meth)
                 if refusal is not None:
                     return refusal
                 refusal = self.validate_again()
                 if refusal is not None:
                     return refusal
-            return await self._release_and_record(m, dob, meth, d_l)
+            report = await self._release_and_record(m, dob, meth, d_l)
+            if report.get("accepted"):
+                report.update(
+                    dob_before=dob_before,
+                    hover_wait_s=round(t_hover - t0, 3),
+                    dob_switch_s=round(t_switch - t_hover, 3),
+                )
+            return report
 
     async def _release_and_record(
         self, mass_kg: float, dob: DobSetting, method: str, d_l: NDArray[np.float64] | None
@@ -334,5 +471,43 @@ class DropSequence:
                 )
             except ValueError as exc:
                 report.update(completed=False, code=ReplyCode.ABORTED, error=f"metrics: {exc}")
+            else:
+                if dob == "hybrid" and report["completed"]:
+                    self._refine(mass_kg, method, w, t_release_s, met.l2_m)
         self.recorder.report(report)
         return report
+
+    def _refine(self, mass_kg: float, method: str, w: Any, t_release_s: float, l2_m: float) -> None:
+        """Hand the window to the learning source's refinement in a worker thread."""
+        source = self.learning
+        if source is None or not self.config.predictor.refine_after_drop:
+            return
+        job = functools.partial(
+            source.after_drop,
+            mass_kg,
+            method,
+            t_s=w.t_s,
+            z_m=w.z_m,
+            z_ref_m=w.z_ref_m,
+            t_release_s=t_release_s,
+            l2_m=l2_m,
+        )
+        fut = asyncio.get_running_loop().run_in_executor(None, job)
+
+        def done(f: asyncio.Future[dict[str, Any] | None]) -> None:
+            if f.cancelled():
+                return
+            exc = f.exception()
+            entry: dict[str, Any] = (
+                {"mass_kg": mass_kg, "error": str(exc)}
+                if exc is not None
+                else {"mass_kg": mass_kg, **(f.result() or {"skipped": True})}
+            )
+            if exc is not None:
+                log.error("refinement after the %g kg drop failed: %s", mass_kg, exc)
+            self.refinement_log.append(entry)
+            del self.refinement_log[:-32]
+            self.recorder.event(time.monotonic(), "refinement", **entry)
+
+        fut.add_done_callback(done)
+        self._refining = fut

@@ -209,6 +209,8 @@ class CompanionService(AsyncResource):
             recorder=recorder,
             learning=self.learning,
             log_path=self.log_path,
+            # the accepted-frame rate of the mocap input, when it measures one
+            rate_hz=getattr(mocap, "rate_hz", None),
         )
         commands = MissionCommands(
             config=cfg,

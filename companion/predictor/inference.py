@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -35,11 +36,28 @@ import numpy.typing as npt
 from companion.errors import OutOfRangeError
 from companion.predictor.weights_io import PredictorWeights, load_weights, weights_hash
 
-__all__ = ["MASS_TOLERANCE_KG", "Predictor", "lstm_forward"]
+__all__ = ["MASS_TOLERANCE_KG", "MassPredictor", "Predictor", "lstm_forward"]
 
 _LOG = logging.getLogger(__name__)
 FloatArray = npt.NDArray[np.float64]
 MASS_TOLERANCE_KG = 1e-9
+
+
+class MassPredictor(Protocol):
+    """What the learning-signal provider needs of a predictor (the LSTM :class:`Predictor` or
+    the :class:`~companion.predictor.release_model.ReleaseModel`)."""
+
+    weights_hash: str
+
+    @property
+    def mode(self) -> str: ...
+
+    @property
+    def mass_range_kg(self) -> tuple[float, float]: ...
+
+    def check_mass(self, mass_kg: float) -> None: ...
+
+    def predict(self, mass_kg: float) -> FloatArray: ...
 
 
 def _sigmoid(x: FloatArray) -> FloatArray:
@@ -88,6 +106,11 @@ class Predictor:
     def load(cls, path: Path | None = None) -> Predictor:
         """Load from an ``.npz`` (default: the weights shipped in the package)."""
         return cls(load_weights(path))
+
+    @property
+    def mode(self) -> str:
+        """The DOB channel (``thrust``/``position``) the training labels were made in."""
+        return self.meta.mode
 
     @property
     def mass_range_kg(self) -> tuple[float, float]:

@@ -75,7 +75,8 @@ class LabelConfig:
     """window_s: label length after the drop command, s (7.7 as the paper).
     pre_s: pre-release hover included for the initial state, s. dt_s: sample time, s.
     smoothness: dimensionless weight of the ‖Δd‖² penalty (see module docstring).
-    margin_s: samples after the window that enter the fit but not the label, s."""
+    margin_s: samples after the window that enter the fit but not the label, s (as many as the
+    log has, up to this)."""
 
     window_s: float = 7.7
     pre_s: float = 1.0
@@ -169,12 +170,14 @@ def compute_label(
         if abs(dt_med - cfg.dt_s) > 0.1 * cfg.dt_s:
             _LOG.warning("log sample time %.4f s differs from dt_s %.4f s", dt_med, cfg.dt_s)
     k0 = int(np.searchsorted(t, trace.t_drop_s - 1e-9))
-    n_post = cfg.n_steps + cfg.n_margin
+    # The margin is used where the log has it: a log that ends with the daemon's drop window
+    # (7.7 s) is labelled, with the end effects of a fit without margin.
+    n_post = cfg.n_steps + max(0, min(cfg.n_margin, t.size - k0 - cfg.n_steps))
     start, stop = k0 - cfg.n_pre, k0 + n_post
     if start < 0 or stop > t.size:
         raise ValueError(
             f"log too short for the label: need {cfg.pre_s} s before and "
-            f"{cfg.window_s + cfg.margin_s} s after the drop command, have samples "
+            f"{cfg.window_s} s after the drop command, have samples "
             f"[{-k0}, {t.size - k0}) around it"
         )
     z = np.asarray(trace.z_m, dtype=np.float64)[start:stop]

@@ -36,7 +36,7 @@ from companion.control.augment import (
 from companion.control.lti import DiscreteLTI, DiscreteTF
 from companion.errors import DesignError
 from companion.predictor.cache import CacheStatus, LearningSignal, SignalCache, design_hash
-from companion.predictor.inference import Predictor
+from companion.predictor.inference import MassPredictor
 
 if TYPE_CHECKING:  # the design (scipy, cvxpy: ~90 MB) is imported on a cache miss only
     from companion.control.learning import LearningDesign
@@ -206,7 +206,7 @@ class SignalDesign:
 
 
 def compute_learning_signal(
-    design: SignalDesign, predictor: Predictor, mass_kg: float, *, key: str = ""
+    design: SignalDesign, predictor: MassPredictor, mass_kg: float, *, key: str = ""
 ) -> LearningSignal:
     """Steps 1–4 of the module docstring for one mass (refuses masses out of range)."""
     d_p = predictor.predict(mass_kg)
@@ -236,7 +236,7 @@ class LearningSignalProvider:
     def __init__(
         self,
         design: SignalDesign,
-        predictor: Predictor,
+        predictor: MassPredictor,
         cache: SignalCache | None = None,
         method: str | None = None,
     ) -> None:
@@ -260,14 +260,15 @@ class LearningSignalProvider:
         self.last_status: CacheStatus | None = None
         self._memory: dict[float, LearningSignal] = {}
 
-    def _grid(self, mass_kg: float) -> float:
+    def cache_mass(self, mass_kg: float) -> float:
+        """The grid mass a request for ``mass_kg`` is served at, kg."""
         return self.cache.quantise(mass_kg) if self.cache is not None else float(mass_kg)
 
     def get(self, mass_kg: float) -> LearningSignal:
         """The signal for ``mass_kg`` (quantised to the cache resolution): cache hit, or
         computed now and stored. Out-of-range masses raise OutOfRangeError."""
         self.predictor.check_mass(mass_kg)
-        m = self._grid(mass_kg)
+        m = self.cache_mass(mass_kg)
         if m in self._memory:
             self.last_status = CacheStatus.HIT
             return self._memory[m]

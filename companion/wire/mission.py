@@ -85,7 +85,6 @@ API_VERSION = 1
 MAX_REQUEST_BYTES = 4096
 
 
-
 class ActuationMode(StrEnum):
     """How the daemon commands altitude: ``thrust`` (attitude and collective thrust
     setpoints, the DOB acts on thrust) or ``position`` (NED position setpoints, the DOB acts on
@@ -126,6 +125,8 @@ class ReplyCode(StrEnum):
     PREFLIGHT = "preflight"
     ABORTED = "aborted"  #: accepted, but stopped before completing
     UNSUPPORTED = "unsupported"  #: the daemon does not offer this command
+    #: the measured mocap rate is off the DOB design's 1/Ts beyond the tolerance (or unknown)
+    RATE_MISMATCH = "rate_mismatch"
     # request checks (server)
     UNAUTHENTICATED = "unauthenticated"  #: no auth block where one is required
     BAD_TOKEN = "bad_token"  #: signature does not match the vehicle's token
@@ -254,6 +255,15 @@ class DropReport(Reply):
     )
     max_sample_gap_s: float | None = Field(
         default=None, description="longest time between two control samples in the window, s"
+    )
+    dob_before: str | None = Field(
+        default=None, description="the DOB running when the drop was requested"
+    )
+    hover_wait_s: float | None = Field(
+        default=None, description="time waited for a steady hover before the release, s"
+    )
+    dob_switch_s: float | None = Field(
+        default=None, description="time the DOB switch and the settling took in the hover, s"
     )
 
 
