@@ -89,6 +89,12 @@ class AltitudeController:
             self._integral = (thrust_norm / g.MPC_THR_HOVER - 1.0) * GRAVITY_M_S2
         self.saturated = False
 
+    def shift_output(self, delta_thrust: float) -> None:
+        """Move the output by ``delta_thrust`` (normalised) through the integrator, so the
+        next output is what it would have been plus ``delta_thrust`` (a bumpless hand-over of
+        an offset another part of the loop was holding)."""
+        self._integral += delta_thrust / self._k
+
     def step(self, z_m: float, z_ref_m: float) -> float:
         """One sample: measured and reference altitude (m) → collective thrust (normalised)."""
         g = self.gains

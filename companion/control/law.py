@@ -294,10 +294,11 @@ class ControlLaw:
         zero state (d̂ = 0, the command continuous). ``standard`` ↔ ``hybrid`` keeps the
         observer running as it is (same M, Q and state, so the offset it has absorbed stays
         in the command): the hybrid DOB only adds d̂_l, which :meth:`begin_drop` loads and
-        starts; going back to ``standard`` stops d̂_l. ``none`` switches the observer off and
-        keeps the estimate it held in the command, fading it out linearly over
-        ``dob_off_ramp_s`` (C — the altitude controller, or the autopilot's in position
-        mode — takes it over meanwhile); :attr:`dob_switch_done` says when it has gone.
+        starts; going back to ``standard`` stops d̂_l. ``none`` switches the observer off
+        without a step in the command: in thrust mode the estimate it held moves into C's
+        integrator (C holds it from then on); in position mode (C is the autopilot's) it stays
+        in the command and fades out linearly over ``dob_off_ramp_s`` while the autopilot's
+        loop takes it over; :attr:`dob_switch_done` says when it has gone.
         """
         if dob == self.dob_mode:
             return
@@ -307,6 +308,10 @@ class ControlLaw:
             self._dob.stop_learning_signal()
         if was == "none" and dob != "none":
             self._enable_dob(self._last_z if self._last_z is not None else self.z_ref_m)
+        elif dob == "none" and self.mode == "thrust":
+            # C takes the estimate over exactly: its integrator moves by what d̂_a held
+            self._baseline.shift_output(-self._last_d_a)
+            self._last_d_a = 0.0
         elif dob == "none":
             self._hold += self._last_d_a
             self._last_d_a = 0.0
