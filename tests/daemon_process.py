@@ -22,7 +22,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -142,8 +142,10 @@ def start_daemon(
     extra: str = "",
     env: Mapping[str, str] | None = None,
     ready_timeout_s: float = 30.0,
+    configs: Sequence[Path] = (),
 ) -> DaemonHandle:
-    """Start ``python -m companion run`` and wait for its ``companion ready`` line."""
+    """Start ``python -m companion run`` and wait for its ``companion ready`` line.
+    ``configs``: further config files, merged over the generated one (``--config`` again)."""
     tmp.mkdir(parents=True, exist_ok=True)
     listen = f"tcp/127.0.0.1:{free_tcp_port()}"
     cfg = tmp / "daemon.toml"
@@ -152,7 +154,8 @@ def start_daemon(
     penv = {**os.environ, "PYTHONPATH": str(REPO), **(env or {})}
     with err.open("a", encoding="utf-8") as err_fh:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "companion", "run", "--config", str(cfg)],
+            [sys.executable, "-m", "companion", "run", "--config", str(cfg)]
+            + [a for c in configs for a in ("--config", str(c))],
             stdout=subprocess.PIPE,
             stderr=err_fh,
             text=True,
@@ -181,9 +184,10 @@ def running_daemon(
     mode: str = "thrust",
     extra: str = "",
     env: Mapping[str, str] | None = None,
+    configs: Sequence[Path] = (),
 ) -> Iterator[DaemonHandle]:
     """:func:`start_daemon`, killed (if still running) and its zenoh session closed on exit."""
-    d = start_daemon(sitl, tmp, mode=mode, extra=extra, env=env)
+    d = start_daemon(sitl, tmp, mode=mode, extra=extra, env=env, configs=configs)
     try:
         yield d
     finally:

@@ -22,12 +22,15 @@ from companion.cli import main as companion_main
 from companion.config import load_config
 from companion.control.design import load_design_file
 from companion.flight.sim_drop import DropFlightConfig, fly_drop
+from companion.flightlog.trace import DropTrace, trace_from_log
 from companion.predictor.cache import SignalCache
 from companion.predictor.dataset import label_log
-from companion.predictor.labels import LabelConfig
+from companion.predictor.labels import LabelConfig, compute_label
+from companion.predictor.learn import resample_trace
 from companion.predictor.manifest import dob_design_hash, load_manifest
 from companion.predictor.provider import DaemonLearningSource
 from companion.predictor.release_model import ReleaseModel, fit_release_model, load_predictor
+from companion.wire.mission import ActuationMode
 
 
 @pytest.fixture(scope="module")
@@ -136,11 +139,11 @@ def test_learn_hybrid_beats_standard_at_a_mass_not_flown(fit: Path) -> None:
 def test_learn_refuses_a_log_at_the_wrong_rate(
     drops: tuple[Path, list[Path]], tmp_path: Path
 ) -> None:
-    """A design for Ts = 0.0125 s (80 Hz) against 100 Hz logs: exit 2, nothing written."""
-    root, logs = drops
-    d = json.loads((root / "design.json").read_text())
-    d["sample_time_s"] = 0.0125
-    bad = tmp_path / "design80.json"
+    """A design for Ts = 0.02 s (50 Hz) against 100 Hz logs: exit 2, nothing written."""
+    _, logs = drops
+    d = json.loads(write_design_file(tmp_path / "design.json").read_text())
+    d["sample_time_s"] = 0.02
+    bad = tmp_path / "design50.json"
     bad.write_text(json.dumps(d))
     out = tmp_path / "out"
     assert companion_main(["learn", str(logs[0]), "--design", str(bad), "--out", str(out)]) == 2
@@ -157,3 +160,27 @@ def test_learn_refuses_a_design_for_the_other_mode(
         companion_main(["learn", str(logs[0]), "--design", str(bad), "--out", str(tmp_path / "o")])
         == 2
     )
+
+
+def test_learn_resamples_a_log_with_lost_frames(
+    drops: tuple[Path, list[Path]], tmp_path: Path
+) -> None:
+    """Every 8th frame lost (87.5 Hz, as logged on a loaded machine): resampled onto the 10 ms
+    grid, the label is within 3 % of the full-rate one; taken as if at 100 Hz, its 770
+    samples would need 8.8 s of log (the window is 7.7 s of time) and it is refused."""
+    _, logs = drops
+    full = trace_from_log(logs[1])
+    keep = np.arange(full.t_s.size) % 8 != 3
+    lossy = DropTrace(
+        t_s=full.t_s[keep], z_m=full.z_m[keep], u_a2=full.u_a2[keep],
+        t_drop_s=full.t_drop_s, mode=full.mode, mass_kg=full.mass_kg,
+    )  # fmt: skip
+    design = load_design_file(write_design_file(tmp_path / "d.json"), ActuationMode.THRUST)
+    assert design is not None
+    num, den = list(design.p_hat.num), list(design.p_hat.den)
+    ref = compute_label(full, num, den).d
+    fixed = compute_label(resample_trace(lossy, 0.01), num, den).d
+    rel = float(np.linalg.norm(fixed - ref) / np.linalg.norm(ref))
+    assert rel < 0.03, rel
+    with pytest.raises(ValueError, match="log too short"):
+        compute_label(lossy, num, den)

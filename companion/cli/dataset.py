@@ -2,8 +2,10 @@
 
 ``companion dataset [--n 85] [--out DIR] [--plant FILE] [--mode thrust|position] [--seed S]
 [--dob standard|none] [--workers 2] [--masses SPEC]`` flies the drops faster than real time;
-``companion dataset --from-logs DIR --out DIR`` labels existing MCAP drop logs (real flights)
-with the same code.
+``companion dataset --from-logs DIR --out DIR [--design DESIGN.json --mode M]`` labels existing
+MCAP drop logs (real flights) with the same code: through the P̂ of ``--design`` (for the
+logs' mode ``--mode``) if given, else through the P̂ each log recorded (the model that flew).
+``companion learn`` always labels through the design it is given.
 """
 
 from __future__ import annotations
@@ -32,6 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--masses", default=None, help="explicit masses, kg (a:b:s, lists)")
     parser.add_argument("--workers", type=int, default=2, help="processes")
     parser.add_argument("--from-logs", type=Path, default=None, help="label these MCAP logs")
+    parser.add_argument(
+        "--design", type=Path, default=None, help="label --from-logs through this design's P̂"
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -47,7 +52,16 @@ def run(args: argparse.Namespace) -> int:
     logging.getLogger("companion.flightlog.writer").setLevel(logging.WARNING)
 
     if args.from_logs is not None:
-        ds = labels_from_logs(args.from_logs, args.out, progress=not args.no_progress)
+        p_hat = None
+        if args.design is not None:
+            from companion.control.design import load_design_file
+
+            design = load_design_file(args.design, ActuationMode(args.mode))
+            if design is None:
+                print(f"{args.design} has no {args.mode} design")
+                return 2
+            p_hat = design.p_hat.to_json()
+        ds = labels_from_logs(args.from_logs, args.out, p_hat=p_hat, progress=not args.no_progress)
     else:
         cfg = DatasetConfig(
             n=args.n,

@@ -15,9 +15,11 @@ all in one directory::
 
 Labels are computed from each log's ``/dob`` ``z_m`` and ``u_a2`` (the input actually applied)
 through the design file's P̂ (:func:`~companion.predictor.labels.compute_label`), so they do not
-depend on the DOB that flew nor on the model stored in the log. A log whose sample time is more
-than 5 % off the design's is refused (the labels, the DOB and the signal are discrete-time at
-that Ts).
+depend on the DOB that flew nor on the model stored in the log. A log sampled off the design's
+Ts (a loaded machine: frames lost at the source) is resampled onto the Ts grid first
+(:func:`resample_trace`: the applied input held between samples, as the vehicle saw it; the
+altitude interpolated linearly), so the label is on the design's time base; a log more than
+``max_rate_error`` (25 %) off is refused.
 
 Predictor (``predictor="auto"``): the release model of
 :mod:`companion.predictor.release_model` always; the LSTM (needs torch) is trained too when
@@ -42,7 +44,7 @@ import numpy.typing as npt
 
 from companion.config import CompanionConfig
 from companion.control.design import DobDesign, load_design_file
-from companion.flightlog.trace import trace_from_log
+from companion.flightlog.trace import DropTrace, trace_from_log
 from companion.predictor.cache import SignalCache
 from companion.predictor.inference import MassPredictor, Predictor
 from companion.predictor.labels import LabelConfig, compute_label
@@ -51,7 +53,10 @@ from companion.predictor.release_model import fit_release_model
 from companion.predictor.signals import LearningSignalProvider, SignalDesign
 from companion.wire.mission import ActuationMode
 
-__all__ = ["LearnError", "LearnOptions", "learn", "read_drop_log"]
+__all__ = ["LearnError", "LearnOptions", "learn", "read_drop_log", "resample_trace"]
+
+#: A log within this fraction of the design's rate is labelled as it is.
+_RESAMPLE_ABOVE = 0.005
 
 _LOG = logging.getLogger(__name__)
 FloatArray = npt.NDArray[np.float64]
@@ -76,7 +81,7 @@ class LearnOptions:
     masses_kg: tuple[float, ...] | None = None
     mass_range_kg: tuple[float, float] | None = None
     hover_thrust: float | None = None
-    max_rate_error: float = 0.05
+    max_rate_error: float = 0.25
     resolution_kg: float = 0.001
 
 
@@ -103,6 +108,24 @@ def read_drop_log(path: Path) -> dict[str, Any]:
         "hover_thrust": start.get("hover_thrust"),
         "l2_m": reports[0].get("l2_m") if reports else None,
     }
+
+
+def resample_trace(trace: DropTrace, dt_s: float) -> DropTrace:
+    """``trace`` on the grid ``t_0 + k·dt_s``: ``u_a2`` zero-order held (the setpoint the
+    vehicle flew until the next one), ``z_m`` linearly interpolated; the drop command's time
+    is kept (the label's k = 0 is then the first grid sample at or after it)."""
+    t = np.asarray(trace.t_s, dtype=np.float64)
+    grid = t[0] + np.arange(int(np.floor((t[-1] - t[0]) / dt_s + 1e-9)) + 1) * dt_s
+    held = np.clip(np.searchsorted(t, grid + 1e-9, side="right") - 1, 0, t.size - 1)
+    return DropTrace(
+        t_s=grid,
+        z_m=np.interp(grid, t, np.asarray(trace.z_m, dtype=np.float64)),
+        u_a2=np.asarray(trace.u_a2, dtype=np.float64)[held],
+        t_drop_s=trace.t_drop_s,
+        mode=trace.mode,
+        mass_kg=trace.mass_kg,
+        meta={**trace.meta, "resampled_from_hz": (t.size - 1) / float(t[-1] - t[0])},
+    )
 
 
 def _design_hover_thrust(path: Path) -> float | None:
@@ -197,13 +220,19 @@ def learn(
     rate_hz = 1.0 / design.dt_s
     for d in drops:
         t = d["trace"].t_s
-        log_rate = 1.0 / float(np.median(np.diff(t)))
+        # frames per second over the log (the median gap would hide lost frames)
+        log_rate = (t.size - 1) / float(t[-1] - t[0])
         if abs(log_rate - rate_hz) > opts.max_rate_error * rate_hz:
             raise LearnError(
                 f"{d['path']}: logged at {log_rate:.1f} Hz, the design's sample time is "
-                f"{design.dt_s:g} s ({rate_hz:.0f} Hz): labels would be on the wrong time base"
+                f"{design.dt_s:g} s ({rate_hz:.0f} Hz): too far off to resample"
             )
         d["rate_hz"] = log_rate
+        d["resampled"] = abs(log_rate - rate_hz) > _RESAMPLE_ABOVE * rate_hz
+        if d["resampled"]:
+            _LOG.warning("%s: logged at %.1f Hz; resampled to %.0f Hz", d["path"], log_rate,
+                         rate_hz)  # fmt: skip
+            d["trace"] = resample_trace(d["trace"], design.dt_s)
     hover = opts.hover_thrust or _design_hover_thrust(design_file)
     if hover is None:
         logged = [float(d["hover_thrust"]) for d in drops if d["hover_thrust"] is not None]
@@ -325,6 +354,7 @@ def learn(
                 "mass_kg": d["mass_kg"],
                 "dob": d["dob"],
                 "rate_hz": d["rate_hz"],
+                "resampled": d["resampled"],
                 "l2_m": d["l2_m"],
                 "label_fit_rms_m": lab.fit_rms_m,
             }
