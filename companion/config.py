@@ -271,6 +271,8 @@ class PredictorConfig(_Model):
     #: A mass with no refinement of its own takes the corrections of refined masses within
     #: this distance (scaled by the mass ratio, weighted by closeness), kg.
     refine_neighbour_kg: float = Field(0.02, ge=0.0)
+    #: Zero-phase low-pass of each refinement step (the ILC's Q filter), hertz; 0: none.
+    refine_lowpass_hz: float = Field(5.0, ge=0.0)
 
 
 class AuthConfig(_Model):

@@ -216,6 +216,10 @@ class DaemonLearningSource:
             revert_ratio=pcfg.refine_revert_ratio,
             noise_m=pcfg.refine_noise_m,
             neighbour_kg=pcfg.refine_neighbour_kg,
+            lowpass_hz=pcfg.refine_lowpass_hz,
+            dt_s=self._design.dt_s
+            if self._design is not None
+            else self.config.control.sample_time_s,
         )
 
     def _store(self, prov: LearningSignalProvider) -> RefinementStore:

@@ -9,7 +9,9 @@ the sign of :mod:`companion.control.augment`). One iterative-learning-control st
 
 drives the error of the next drop at that mass to ``(I + γ G L) e_j``: with the lifted filter
 ``G L ≈ −I`` on the window, so each drop removes about a fraction γ of what remains (G: d_l →
-e_a, :func:`companion.control.augment.learning_path`). The correction ``Δ = d_l − d_l,base``
+e_a, :func:`companion.control.augment.learning_path`). The step is low-passed without phase
+(forward-backward 2nd-order Butterworth at ``lowpass_hz``, the ILC's Q filter) so that mocap
+noise in e_j does not accumulate in d_l from drop to drop. The correction ``Δ = d_l − d_l,base``
 is stored per mass, beside the base signal of the cache; the base stays as the predictor made
 it.
 
@@ -62,7 +64,8 @@ FloatArray = npt.NDArray[np.float64]
 class RefinementPolicy:
     """gamma: learning gain γ. max_step: bound of one step per sample, DOB-channel units.
     max_abs: bound of the refined signal, DOB-channel units. revert_ratio, noise_m: the revert
-    test. neighbour_kg: radius of the neighbour corrections, kg."""
+    test. neighbour_kg: radius of the neighbour corrections, kg. lowpass_hz: the step's
+    zero-phase low-pass, Hz (0: none). dt_s: sample time, s."""
 
     gamma: float = 0.5
     max_step: float = 0.04
@@ -70,6 +73,8 @@ class RefinementPolicy:
     revert_ratio: float = 1.1
     noise_m: float = 0.003
     neighbour_kg: float = 0.02
+    lowpass_hz: float = 5.0
+    dt_s: float = 0.01
 
 
 @dataclass(slots=True)
@@ -258,6 +263,12 @@ def refine_after_drop(
                   ref.last_l2_m or 0.0)  # fmt: skip
         return ref
     step = policy.gamma * np.asarray(learning_signal(np.asarray(e_m, dtype=np.float64)))
+    nyquist_hz = 0.5 / policy.dt_s
+    if 0.0 < policy.lowpass_hz < nyquist_hz and step.size > 12:
+        from scipy.signal import butter, filtfilt
+
+        b, a = butter(2, policy.lowpass_hz / nyquist_hz)
+        step = filtfilt(b, a, step)
     step = np.clip(step, -policy.max_step, policy.max_step)
     new = np.clip(base_d_l + ref.delta + step, -policy.max_abs, policy.max_abs) - base_d_l
     ref.prev_delta = ref.delta.copy()
