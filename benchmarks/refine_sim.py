@@ -6,6 +6,8 @@ gets the signal of a payload 30 % lighter) → ``--drops`` consecutive hybrid dr
 ``--mass`` through the daemon's learning source with ``predictor.refine_after_drop`` on.
 
     PYTHONPATH=. python benchmarks/refine_sim.py --out /tmp/refine [--factor 0.7] [--mass 0.13]
+    PYTHONPATH=. python benchmarks/refine_sim.py --out /tmp/refine_pos --mode position \
+        --fit /tmp/learn_pos/fit      # a fit of benchmarks/learn_sim.py
 
 Writes ``refine_sim.png`` (tracking error per drop; d_l per drop) and ``refine_sim.json``.
 """
@@ -38,18 +40,23 @@ def main() -> int:
     ap.add_argument("--factor", type=float, default=0.7)
     ap.add_argument("--mass", type=float, default=0.13)
     ap.add_argument("--drops", type=int, default=3)
+    ap.add_argument("--mode", choices=("thrust", "position"), default="thrust")
+    ap.add_argument("--fit", type=Path, default=None, help="a learn output (default: made here)")
     args = ap.parse_args()
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    fit = learn_fit(out, fly_standard_drops(out))
-    design = load_design_file(fit / "design.json", ActuationMode.THRUST)
-    cfg = CompanionConfig.model_validate({"predictor": {"refine_after_drop": True}})
+    mode = ActuationMode(args.mode)
+    fit = args.fit or learn_fit(out, fly_standard_drops(out))
+    design = load_design_file(fit / "design.json", mode)
+    cfg = CompanionConfig.model_validate(
+        {"control": {"mode": mode}, "predictor": {"refine_after_drop": True}}
+    )
     model = ReleaseModel.load(fit / "predictor.npz").scaled(args.factor)
     src = DaemonLearningSource(cfg, predictor=model, cache=SignalCache(out / "refine_cache"))
     src.bind(design, HOVER)
     std = fly_drop(
         DropFlightConfig(
-            mass_kg=args.mass, seed=199, settle_s=6.0, record_s=RECORD_S, design=design
+            mass_kg=args.mass, seed=199, mode=mode, settle_s=6.0, record_s=RECORD_S, design=design
         )
     )
     rows = []
@@ -60,6 +67,7 @@ def main() -> int:
             DropFlightConfig(
                 mass_kg=args.mass,
                 seed=200 + j,
+                mode=mode,
                 dob=DobSetting.HYBRID,
                 settle_s=6.0,
                 record_s=RECORD_S,
@@ -104,7 +112,7 @@ def main() -> int:
         f"(standard DOB l2 {std.report['l2_m']:.3f} m)"
     )
     ax1.legend(fontsize=8)
-    ax2.set_ylabel("d_l (thrust)")
+    ax2.set_ylabel(f"d_l ({'thrust' if mode == 'thrust' else 'm'})")
     ax2.set_xlabel("time since the release command (s)")
     ax2.legend(fontsize=8)
     fig.tight_layout()
