@@ -46,7 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, default=None, help="daemon TOML config")
     parser.add_argument("--method", default=None, help="learning-filter method override")
     parser.add_argument("--hover-thrust", type=float, default=None, help="normalised 0..1")
-    parser.add_argument("--weights", type=Path, default=None, help="predictor .npz")
+    parser.add_argument(
+        "--weights", type=Path, default=None, help="predictor .npz (LSTM or release model)"
+    )
     parser.add_argument("--cache-dir", type=Path, default=None, help="cache directory")
     parser.add_argument("--resolution-kg", type=float, default=0.001, help="mass grid, kg")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -56,14 +58,14 @@ def run(args: argparse.Namespace) -> int:
     """Compute every missing mass; print hit/miss counts and timings."""
     from companion.config import load_config
     from companion.predictor.cache import SignalCache
-    from companion.predictor.inference import Predictor
     from companion.predictor.provider import signal_design_for_config
+    from companion.predictor.release_model import load_predictor
     from companion.predictor.signals import LearningSignalProvider
 
     cfg = load_config(args.config)
     hover = args.hover_thrust or cfg.vehicle.fallback_hover_thrust
     design = signal_design_for_config(cfg, hover_thrust=hover, method=args.method)
-    predictor = Predictor.load(args.weights)
+    predictor = load_predictor(args.weights)
     cache = SignalCache(args.cache_dir, mass_resolution_kg=args.resolution_kg)
     provider = LearningSignalProvider(design, predictor, cache)
     masses = parse_masses(args.masses)

@@ -16,13 +16,15 @@ Order of the checks (the first failing one is the refusal code, nothing moves):
    ``unsupported`` naming the mismatch; the measured mocap rate within
    ``control.sample_rate_tolerance`` of the design's 1/Ts → else ``rate_mismatch`` (the DOB
    and d̂_l are discrete-time at Ts; an unmeasured rate is refused too);
-7. then, holding the command slot, the drop waits up to ``hover.drop_wait_s`` for a steady
-   hover → else ``not_hovering``. A requested DOB that differs from the running one is
-   switched in that hover (``none`` → ``standard``/``hybrid`` starts the observer at zero
-   state; switching it off fades out the estimate it held over ``hover.dob_switch_ramp_s``),
-   and the hover must be steady again (``hover.steady_s``) before the release: the release
-   never coincides with a DOB switch. The hybrid DOB hovers as the standard one (they share
-   the observer); only d̂_l starts at the release;
+7. then the drop waits up to ``hover.drop_wait_s`` for a steady hover → else ``not_hovering``
+   (without holding the command slot: a ``land`` meanwhile is served, and the drop then ends
+   ``not_offboard``, or ``busy`` if another command took the slot). A requested DOB that
+   differs from the running one is switched in that hover, holding the slot (``none`` →
+   ``standard``/``hybrid`` starts the observer at zero state; switching it off hands its
+   estimate to C's integrator in thrust mode and fades it out over ``hover.dob_switch_ramp_s``
+   in position mode), and the hover must be steady again (``hover.steady_s``) before the
+   release: the release never coincides with a DOB switch. The hybrid DOB hovers as the
+   standard one (they share the observer); only d̂_l starts at the release;
 8. for ``hybrid`` the learning signal is obtained → else ``invalid_mass`` (mass out of the
    predictor's range) or ``unsupported`` — never a fake signal.
 
@@ -322,12 +324,16 @@ class DropSequence:
         if refusal is not None:
             return refusal
         m = float(mass_kg)
+        t0 = time.monotonic()
+        dob_before = self.law.dob_mode
+        # waiting for the hover does not hold the command slot: a land (or any command) in
+        # the meantime is served, and this drop then finds control gone or the slot taken
+        refusal = await self._wait_hover(self.config.hover.drop_wait_s)
+        if refusal is not None:
+            return refusal
+        if self.slot.busy:
+            return refuse(ReplyCode.BUSY, f"{self.slot.busy} in progress")
         with self.slot.hold("drop"):
-            t0 = time.monotonic()
-            dob_before = self.law.dob_mode
-            refusal = await self._wait_hover(self.config.hover.drop_wait_s)
-            if refusal is not None:
-                return refusal
             t_hover = time.monotonic()
             refusal = await self._switch_dob(dob)
             if refusal is not None:
