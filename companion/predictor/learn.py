@@ -155,7 +155,7 @@ def _train_lstm(
         dt_s=dt_s,
         capacity_kg=capacity_kg,
         mode=mode,
-        config=TrainConfig(decimation=10),
+        config=TrainConfig(decimation=10, threads=1),
         progress=False,
     )
     pred = Predictor(res.weights)
