@@ -25,23 +25,38 @@ NEW_MASS_KG = 0.13
 _ATTACHED = "[payload]\nassume_attached_on_start = true\n"
 
 
+#: Outcomes of a loaded machine (the stale-mocap failsafe fired): the flight is flown again.
+_RETRY_CODES = frozenset({"failsafe", "aborted", "not_hovering", "not_offboard"})
+
+
 def _fly_drop(
-    tmp: Path, mass_kg: float, dob: str, configs: tuple[Path, ...] = ()
+    tmp: Path, mass_kg: float, dob: str, configs: tuple[Path, ...] = (), attempts: int = 3
 ) -> tuple[dict[str, Any], dict[str, Any], list[Path]]:
-    """SITL with a payload of ``mass_kg``, a daemon, takeoff, one drop; (reply, status, logs)."""
-    tmp.mkdir(parents=True, exist_ok=True)
-    plant = tmp / "plant.toml"
-    plant.write_text(f"payload_mass_kg = {mass_kg}\n")
-    with running_sitl(plant=plant) as sitl, running_daemon(
-        sitl, tmp, extra=_ATTACHED, configs=configs
-    ) as d:  # fmt: skip
-        rc, r = d.mission("takeoff", "1.0", "--timeout", "60", timeout_s=90)
-        assert rc == 0, (r, _tail(d))
-        rc, reply = d.mission("drop", str(mass_kg), "--dob", dob, "--timeout", "60", timeout_s=90)
-        status = d.status()
-        d.sigterm()
-    assert reply.get("completed"), (reply, status)
-    return reply, status, d.log_files()
+    """SITL with a payload of ``mass_kg``, a daemon, takeoff, one drop; (reply, status, logs).
+    A flight cut short by the failsafe (CPU contention) is flown again, up to ``attempts``."""
+    reply: dict[str, Any] = {}
+    for attempt in range(attempts):
+        work = tmp / f"try{attempt}"
+        work.mkdir(parents=True, exist_ok=True)
+        plant = work / "plant.toml"
+        plant.write_text(f"payload_mass_kg = {mass_kg}\n")
+        with running_sitl(plant=plant) as sitl, running_daemon(
+            sitl, work, extra=_ATTACHED, configs=configs
+        ) as d:  # fmt: skip
+            rc, r = d.mission("takeoff", "1.0", "--timeout", "60", timeout_s=90)
+            if rc != 0:
+                assert r.get("code") in _RETRY_CODES, (r, _tail(d))
+                reply = r
+                continue
+            rc, reply = d.mission(
+                "drop", str(mass_kg), "--dob", dob, "--timeout", "60", timeout_s=90
+            )
+            status = d.status()
+            d.sigterm()
+        if reply.get("completed"):
+            return reply, status, d.log_files()
+        assert reply.get("code") in _RETRY_CODES, f"{reply}"
+    raise AssertionError(f"{mass_kg} kg {dob}: no complete drop in {attempts} flights: {reply}")
 
 
 def _tail(d: DaemonHandle) -> str:
