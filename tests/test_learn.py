@@ -184,3 +184,23 @@ def test_learn_resamples_a_log_with_lost_frames(
     assert rel < 0.03, rel
     with pytest.raises(ValueError, match="log too short"):
         compute_label(lossy, num, den)
+
+
+def test_learn_predictor_scale_binds_the_scaled_model(
+    fit: Path, drops: tuple[Path, list[Path]], tmp_path: Path
+) -> None:
+    """``--predictor-scale 0.7``: the saved model predicts 0.7 × the fitted one and the
+    manifest binds that model (its own hash and signal key)."""
+    root, logs = drops
+    out = tmp_path / "fit07"
+    rc = companion_main(
+        ["learn", *map(str, logs), "--design", str(root / "design.json"), "--out", str(out),
+         "--masses", "0.13", "--predictor-scale", "0.7"]
+    )  # fmt: skip
+    assert rc == 0
+    base = ReleaseModel.load(fit / "predictor.npz")
+    scaled = ReleaseModel.load(out / "predictor.npz")
+    np.testing.assert_allclose(scaled.predict(0.13), 0.7 * base.predict(0.13))
+    man, man0 = load_manifest(out / "manifest.json"), load_manifest(fit / "manifest.json")
+    assert man["predictor"]["weights_sha256"] == scaled.weights_hash
+    assert man["signals"]["key"] != man0["signals"]["key"]

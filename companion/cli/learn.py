@@ -5,7 +5,8 @@ Options: ``--config FILE`` (repeatable, merged: the daemon config whose window, 
 capacity apply), ``--method`` (learning filter of the cached signals, default the config's),
 ``--predictor auto|release|lstm``, ``--lstm-min-drops N`` (20), ``--masses SPEC`` (signal
 grid, kg: ``a:b:step`` and lists), ``--mass-range LO:HI`` (kg served by the release model),
-``--hover-thrust T`` (thrust-mode C; default the design file's, else the logs'), ``--json``
+``--hover-thrust T`` (thrust-mode C; default the design file's, else the logs'),
+``--predictor-scale F`` (experiments: a deliberately wrong release model), ``--json``
 (print the report as JSON). Exit code 2 when the logs or the design cannot make a fit.
 Torch is imported only when the LSTM is trained.
 """
@@ -32,6 +33,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--masses", default=None, help="signal grid, kg (a:b:s, lists)")
     parser.add_argument("--mass-range", default=None, help="LO:HI kg served by the release model")
     parser.add_argument("--hover-thrust", type=float, default=None, help="normalised 0..1")
+    parser.add_argument(
+        "--predictor-scale",
+        type=float,
+        default=1.0,
+        help="experiments: the release model's predictions times this (1 = as fitted)",
+    )
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
 
 
@@ -60,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
             masses_kg=None if args.masses is None else tuple(parse_masses(args.masses)),
             mass_range_kg=mass_range,
             hover_thrust=args.hover_thrust,
+            predictor_scale=args.predictor_scale,
         )
         report = learn(list(args.logs), args.design, args.out, options=opts, config=cfg)
     except (LearnError, CompanionError, ValueError) as exc:

@@ -73,7 +73,9 @@ class LearnOptions:
     masses_kg: the signal grid (``None``: the predictor's range every 5 g). mass_range_kg: the
     masses the release model serves (``None``: half the lightest to 1.25 × the heaviest drop,
     capped at the capacity). hover_thrust: thrust-mode C (``None``: the design file's, else
-    the logs'). max_rate_error: allowed fraction between the logs' and the design's rate."""
+    the logs'). max_rate_error: allowed fraction between the logs' and the design's rate.
+    predictor_scale: the release model's predictions times this (1: as fitted; for
+    experiments with a deliberately wrong predictor, e.g. refinement from 0.7)."""
 
     method: str = "lifted"
     predictor: str = "auto"
@@ -83,6 +85,7 @@ class LearnOptions:
     hover_thrust: float | None = None
     max_rate_error: float = 0.25
     resolution_kg: float = 0.001
+    predictor_scale: float = 1.0
 
 
 def _sha256(path: Path) -> str:
@@ -253,11 +256,18 @@ def learn(
     release, release_report = fit_release_model(
         masses, labels, dt_s=design.dt_s, mode=mode, mass_range_kg=lo_hi
     )
+    if opts.predictor_scale != 1.0:
+        if opts.predictor == "lstm":
+            raise LearnError("predictor_scale applies to the release model only")
+        release = release.scaled(opts.predictor_scale)
+        release_report["scale"] = opts.predictor_scale
     chosen: MassPredictor = release
     predictor_report: dict[str, Any] = {"release_model": release_report, "chosen": "release-model"}
     lstm_result = None
     want_lstm = opts.predictor == "lstm" or (
-        opts.predictor == "auto" and masses.size >= opts.lstm_min_drops
+        opts.predictor == "auto"
+        and masses.size >= opts.lstm_min_drops
+        and opts.predictor_scale == 1.0
     )
     if want_lstm:
         trained = _train_lstm(masses, labels, dt_s=design.dt_s, capacity_kg=cap, mode=mode)
