@@ -132,7 +132,11 @@ def test_learn_sitl_refinement_from_a_fit_30_percent_off(
     tmp, logs, design = standard_logs
     fit = tmp / "fit07"
     _learn(logs, design, fit, "--predictor-scale", "0.7")
-    refine = "[predictor]\nrefine_after_drop = true\n"
+    # released only once the vehicle sits within 1 cm of its reference: an offset at the release
+    # decays whatever the learning signal does, and would blur three single drops' l2
+    refine = (
+        "[predictor]\nrefine_after_drop = true\n[hover]\ntolerance_m = 0.01\nmax_speed_m_s = 0.05\n"
+    )
     l2 = []
     for j in range(3):
         r, status, _ = _fly_drop(

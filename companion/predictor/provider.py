@@ -28,6 +28,7 @@ from companion.predictor.refine import (
     Refinement,
     RefinementPolicy,
     RefinementStore,
+    initial_offset_response,
     measured_error,
     neighbour_correction,
     refine_after_drop,
@@ -271,8 +272,9 @@ class DaemonLearningSource:
     ) -> dict[str, Any] | None:
         """After a completed hybrid drop (in a worker thread): refine that mass's signal from
         the logged tracking error (:func:`~companion.predictor.refine.refine_after_drop`).
-        Returns the entry's summary, or ``None`` when refinement is off or the drop's signal
-        was not served by this source."""
+        ``l2_m`` is the drop's reported l2; the refinement's own test uses the l2 of the error
+        without the release offset. Returns the entry's summary, or ``None`` when refinement is
+        off or the drop's signal was not served by this source."""
         if not self._refine_on():
             return None
         prov = self.provider(method)
@@ -284,15 +286,23 @@ class DaemonLearningSource:
             base, corr = served
             design = prov.design
             e = measured_error(t_s, z_m, z_ref_m, t_release_s, base.size, design.dt_s)
+            # the offset at the release decays under the loop; no d_l can cancel it
+            pre = np.asarray(t_s) <= t_release_s + 0.5 * design.dt_s
+            e0 = float(np.mean((np.asarray(z_ref_m) - np.asarray(z_m))[pre])) if pre.any() else 0.0
+            if e0 != 0.0:
+                e = e - e0 * initial_offset_response(
+                    design.p_hat, design.c, design.m, design.q, base.size
+                )
             store = self._store(prov)
             ref = store.load(m) or Refinement(
                 mass_kg=m, key=prov.key, delta=corr.copy(), prev_delta=corr.copy()
             )
+            # judged by the error the signal is responsible for (without the release offset)
             ref = refine_after_drop(
                 ref,
                 base_d_l=base,
                 e_m=e,
-                l2_m=l2_m,
+                l2_m=float(np.linalg.norm(e)),
                 learning_signal=design.learning.learning_signal,
                 policy=self._policy(),
             )

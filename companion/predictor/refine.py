@@ -15,9 +15,18 @@ noise in e_j does not accumulate in d_l from drop to drop. The correction ``Δ =
 is stored per mass, beside the base signal of the cache; the base stays as the predictor made
 it.
 
+The vehicle is rarely exactly on its reference at the release (the hover is steady within
+``hover.tolerance_m``): that offset e_0 decays under the loop whatever d_l does, and no
+learning signal can cancel it (G is strictly proper). It is taken out of e_j first:
+``e_j − e_0·s(k)``, with e_0 the error at the release sample and s the loop's response to a
+unit initial offset (:func:`initial_offset_response`); otherwise the step spends itself on the
+first samples (measured on a real-time SITL drop: a 4.5 mm offset at the release gave a
+step of 0.061 thrust at k = 0; 0.009 with the offset taken out).
+
 Guard: when the next drop at a mass is worse than the one before it beyond noise
-(``l2 > revert_ratio · l2_prev + noise_m``), the last step is reverted (the correction goes
-back to what it was before it) instead of taking another step from the worse drop.
+(``l2 > revert_ratio · l2_prev + noise_m``; l2 of the error without the release offset),
+the last step is reverted (the correction goes back to what it was before it) instead of
+taking another step from the worse drop.
 
 Neighbours: a mass with no refinement of its own takes the corrections of refined masses
 within ``neighbour_kg``, each scaled by the mass ratio (the release disturbance scales with the
@@ -51,6 +60,7 @@ __all__ = [
     "Refinement",
     "RefinementPolicy",
     "RefinementStore",
+    "initial_offset_response",
     "measured_error",
     "neighbour_correction",
     "refine_after_drop",
@@ -215,6 +225,23 @@ def measured_error(
         grid, t, np.asarray(z_m, dtype=np.float64)
     )
     return e
+
+
+def initial_offset_response(p_hat: Any, c: Any, m: Any, q: Any, n_steps: int) -> FloatArray:
+    """s(k): the tracking error after a unit offset from the reference at k = 0, the loop
+    otherwise at rest. Thrust mode (C given): a unit reference step of the actual system with
+    P = P̂ (eq. 20), which starts with the same unit error. Position mode (C absorbed in P̂, the
+    reference fed forward): ``1 − (P̂ step response)``, the autopilot loop closing the offset
+    (the DOB's share is left out: an approximation)."""
+    if c is not None:
+        from companion.control.augment import simulate_actual_system
+
+        ones = np.ones(n_steps)
+        e = simulate_actual_system(p_hat, c, m, q, np.zeros(n_steps), np.zeros(n_steps), ones)
+        return np.asarray(e["e_a"], dtype=np.float64)
+    step = np.asarray(p_hat.simulate(np.ones(n_steps)), dtype=np.float64).ravel()[:n_steps]
+    out: FloatArray = 1.0 - step
+    return out
 
 
 def neighbour_correction(
