@@ -77,7 +77,7 @@ def fly_hybrid(fit: Path, src: DaemonLearningSource, mass_kg: float, seed: int) 
 
 
 def test_refine_three_drops_from_a_predictor_30_percent_off(fit: Path, tmp_path: Path) -> None:
-    """Third drop's l2 ≤ 0.6 × the first's (measured 0.33 with the 0.7× model), with
+    """Third drop's l2 ≤ 0.6 × the first's (measured 0.32 with the 0.7× model), with
     version and count in the stored entry and per mass in ``refinements()``."""
     src = refining_source(fit, tmp_path, 0.7)
     runs = [fly_hybrid(fit, src, MASS_KG, seed=200 + j) for j in range(3)]

@@ -287,7 +287,11 @@ class DaemonLearningSource:
             design = prov.design
             e = measured_error(t_s, z_m, z_ref_m, t_release_s, base.size, design.dt_s)
             # the offset at the release decays under the loop; no d_l can cancel it
-            pre = np.asarray(t_s) <= t_release_s + 0.5 * design.dt_s
+            # (the last sample before the release and the release sample)
+            t_arr = np.asarray(t_s)
+            pre = (t_arr <= t_release_s + 0.5 * design.dt_s) & (
+                t_arr >= t_release_s - 1.5 * design.dt_s
+            )
             e0 = float(np.mean((np.asarray(z_ref_m) - np.asarray(z_m))[pre])) if pre.any() else 0.0
             if e0 != 0.0:
                 e = e - e0 * initial_offset_response(
