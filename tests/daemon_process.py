@@ -29,7 +29,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -194,9 +194,11 @@ def start_daemon(
     token: bytes | None = None,
     argv: list[str] | None = None,
     auth_toml: str = "",
+    configs: Sequence[Path] = (),
 ) -> DaemonHandle:
     """Start ``python -m companion run`` (or ``argv`` + ``--config FILE``) and wait for its
-    ``companion ready`` line (``control``: more ``[control]`` keys, TOML lines)."""
+    ``companion ready`` line (``control``: more ``[control]`` keys, TOML lines; ``configs``:
+    further config files, merged over the generated one, ``--config`` again)."""
     tmp.mkdir(parents=True, exist_ok=True)
     listen = f"tcp/127.0.0.1:{free_tcp_port()}"
     cfg = tmp / "daemon.toml"
@@ -207,7 +209,8 @@ def start_daemon(
     penv = {**os.environ, "PYTHONPATH": str(REPO), **(env or {})}
     with err.open("a", encoding="utf-8") as err_fh:
         proc = subprocess.Popen(
-            [*(argv or [sys.executable, "-m", "companion", "run"]), "--config", str(cfg)],
+            [*(argv or [sys.executable, "-m", "companion", "run"]), "--config", str(cfg)]
+            + [a for c in configs for a in ("--config", str(c))],
             stdout=subprocess.PIPE,
             stderr=err_fh,
             text=True,
@@ -240,6 +243,7 @@ def running_daemon(
     token: bytes | None = None,
     argv: list[str] | None = None,
     auth_toml: str = "",
+    configs: Sequence[Path] = (),
 ) -> Iterator[DaemonHandle]:
     """:func:`start_daemon`, killed (if still running) and its zenoh session closed on exit."""
     d = start_daemon(
@@ -252,6 +256,7 @@ def running_daemon(
         token=token,
         argv=argv,
         auth_toml=auth_toml,
+        configs=configs,
     )
     try:
         yield d

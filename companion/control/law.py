@@ -71,7 +71,9 @@ class LawConfig:
     limits of d̂ in DOB-channel units (normalised thrust or metres); ``thrust_min`` /
     ``thrust_max``: the collective thrust command's limits (normalised 0..1);
     ``max_tilt_deg``: the xy hold's tilt limit; ``default_alt_m``: the altitude reference
-    before one is set (m); ``window_s``: the drop window recorded from the release (s). Built by
+    before one is set (m); ``window_s``: the drop window recorded from the release (s);
+    ``dob_off_ramp_s``: switching the DOB off fades out the estimate it held over this time
+    (s; 0: at once) so the command does not step. Built by
     :meth:`companion.config.CompanionConfig.law_config`, which holds the defaults.
     """
 
@@ -83,6 +85,7 @@ class LawConfig:
     max_tilt_deg: float
     default_alt_m: float
     window_s: float
+    dob_off_ramp_s: float
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -263,6 +266,11 @@ class ControlLaw:
         self._max_gap_samples = max(2, round(1.0 / self.dt_s))
         #: Mocap frames that never reached :meth:`step` (gaps in ``seq``), counted.
         self.missed_samples = 0
+        #: The DOB estimate held when the DOB was switched off, fading to 0 by ``_hold_step``
+        #: per sample (DOB-channel units): subtracted from C's output like d̂_a was.
+        self._hold = 0.0
+        self._hold_step = 0.0
+        self._last_d_a = 0.0
 
     # ---------------------------------------------------------------- references and resets
     def set_reference(self, *, z_ref_m: float, x_m: float, y_m: float, yaw_deg: float) -> None:
@@ -297,7 +305,11 @@ class ControlLaw:
         zero state (d̂ = 0, the command continuous). ``standard`` ↔ ``hybrid`` keeps the
         observer running as it is (same M, Q and state, so the offset it has absorbed stays
         in the command): the hybrid DOB only adds d̂_l, which :meth:`begin_drop` loads and
-        starts; going back to ``standard`` stops d̂_l. ``none`` switches the observer off.
+        starts; going back to ``standard`` stops d̂_l. ``none`` switches the observer off
+        without a step in the command: in thrust mode the estimate it held moves into C's
+        integrator (C holds it from then on); in position mode (C is the autopilot's) it stays
+        in the command and fades out linearly over ``dob_off_ramp_s`` while the autopilot's
+        loop takes it over; :attr:`dob_switch_done` says when it has gone.
         """
         if dob == self.dob_mode:
             return
@@ -308,8 +320,22 @@ class ControlLaw:
         if was == "none" and dob != "none":
             self._observing = False
             self._enable_dob(self._last_z if self._last_z is not None else self.z_ref_m)
+        elif dob == "none" and self.mode == "thrust":
+            # C takes the estimate over exactly: its integrator moves by what d̂_a held
+            self._observing = False
+            self._baseline.shift_output(-self._last_d_a)
+            self._last_d_a = 0.0
         elif dob == "none":
             self._observing = False
+            self._hold += self._last_d_a
+            self._last_d_a = 0.0
+            n = max(1, round(self.config.dob_off_ramp_s / self.dt_s))
+            self._hold_step = abs(self._hold) / n if self.config.dob_off_ramp_s > 0 else math.inf
+
+    @property
+    def dob_switch_done(self) -> bool:
+        """No estimate of a DOB switched off is still fading out of the command."""
+        return self._hold == 0.0
 
     def _enable_dob(self, z_m: float) -> None:
         """Start the observer in deviation variables about an operating point. Thrust mode:
@@ -319,6 +345,7 @@ class ControlLaw:
         reference): an altitude offset at the switch-on is then a disturbance the DOB removes,
         instead of an operating point it would hold."""
         self._dob.reset()
+        self._last_d_a = 0.0
         self._u_op = self._last_u_a1
         self._z_op = self._u_op if self.mode == "position" else z_m
 
@@ -434,8 +461,16 @@ class ControlLaw:
                 limits.append("anti_windup")
         else:
             u_a1 = self.z_ref_m
-        self._last_u_a1 = u_a1
-        u_cmd = u_a1 + excitation
+        # the command C's output stands for: minus what a switched-off DOB still holds
+        u_cmd = u_a1
+        if self._hold != 0.0:
+            u_cmd = u_a1 - self._hold
+            step = min(abs(self._hold), self._hold_step)
+            self._hold = (
+                0.0 if step >= abs(self._hold) else self._hold - math.copysign(step, self._hold)
+            )
+        self._last_u_a1 = u_cmd
+        u_cmd += excitation
         if self.dob_mode == "none":
             d_o = d_l = d_a = 0.0
             u_a2 = u_cmd
@@ -446,6 +481,7 @@ class ControlLaw:
             s: DobSample = self._dob.step(z_m - self._z_op, u_cmd - self._u_op)
             d_o, d_l, d_a, dob_limited = s.d_hat_o, s.d_hat_l, s.d_hat_a, bool(s.limited)
             u_a2 = u_cmd - d_a
+            self._last_d_a = d_a
         self._last_u_a2 = u_a2
         if dob_limited:
             limits.append("dob")

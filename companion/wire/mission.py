@@ -157,6 +157,8 @@ class ReplyCode(StrEnum):
     #: too little free disk for the flight log and the state file (see ``log.min_free_mb``)
     DISK_FULL = "disk_full"
     UNSUPPORTED = "unsupported"  #: the daemon does not offer this command
+    #: the measured mocap rate is off the DOB design's 1/Ts beyond the tolerance (or unknown)
+    RATE_MISMATCH = "rate_mismatch"
     # request checks (server)
     UNAUTHENTICATED = "unauthenticated"  #: no auth block where one is required
     BAD_TOKEN = "bad_token"  #: signature does not match the vehicle's token
@@ -318,6 +320,15 @@ class DropReport(Reply):
     )
     max_sample_gap_s: float | None = Field(
         default=None, description="longest time between two control samples in the window, s"
+    )
+    dob_before: str | None = Field(
+        default=None, description="the DOB running when the drop was requested"
+    )
+    hover_wait_s: float | None = Field(
+        default=None, description="time waited for a steady hover before the release, s"
+    )
+    dob_switch_s: float | None = Field(
+        default=None, description="time the DOB switch and the settling took in the hover, s"
     )
     release_check: str | None = Field(
         default=None,
