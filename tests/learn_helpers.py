@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import tempfile
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -88,7 +89,15 @@ def drop_sequence(
     hover: Any = None,
     recorder: Any = None,
 ) -> DropSequence:
-    """A DropSequence over stand-ins of a vehicle hovering in offboard with a payload."""
+    """A DropSequence over stand-ins of a vehicle hovering in offboard with a payload (its
+    log and state directories: the system's temporary directory, which exists and has room)."""
+    tmp = Path(tempfile.gettempdir())
+    cfg = cfg.model_copy(
+        update={
+            "log": cfg.log.model_copy(update={"directory": tmp}),
+            "state": cfg.state.model_copy(update={"directory": tmp}),
+        }
+    )
     law = ControlLaw(cfg.law_config(), design, hover_thrust=HOVER)
     record = SimpleNamespace(payload=PayloadState.ATTACHED, drop_allowed=True, reason=None)
     return DropSequence(
