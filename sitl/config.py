@@ -135,6 +135,10 @@ class PlantConfig(BaseModel):
     est_bandwidth_rad_s: float = Field(
         1.0, gt=0.0, le=50.0, description="complementary filter crossover, rad/s"
     )
+    est_damping: float = Field(
+        1.0, gt=0.0, le=2.0, description="damping ratio of the height filter, 1 (critically "
+        "damped; a Kalman filter of white acceleration and height noise has 0.707)"
+    )
     est_output_tau_s: float = Field(
         0.25, ge=0.0, le=5.0, description="low-pass of the height innovation (EKF2_TAU_POS), s"
     )

@@ -13,9 +13,12 @@ model keeps exactly those three features, simply:
 * Height fixes at ``est_height_rate_hz``: ``y = z_true(t − delay) − b + N(0, est_height_noise_m)``
   (NED, so an upward bias ``b`` lowers ``y``), held until the next fix. At every tick the
   innovation ``e = y − ẑ(t − delay)`` (the estimate kept in a short history) corrects the state
-  as a critically damped second-order complementary filter of crossover
-  ``ω = est_bandwidth_rad_s``: ``ẑ += 2ω·e·dt``, ``v̂ += ω²·e·dt`` (from the fixes to the
-  estimate: ``(2ωs + ω²)/(s + ω)²``; the remembered trajectory moves with each correction).
+  as a second-order complementary filter of crossover ``ω = est_bandwidth_rad_s`` and damping
+  ``ζ = est_damping``: ``ẑ += 2ζω·e·dt``, ``v̂ += ω²·e·dt`` (from the fixes to the estimate:
+  ``(2ζωs + ω²)/(s² + 2ζωs + ω²)``; ζ = 1 critically damped, 0.707 the steady-state Kalman
+  filter of white acceleration and height noise; the remembered trajectory moves with each
+  correction). With accelerometer noise the estimate's error is that noise through
+  ``1/(s² + 2ζωs + ω²)``: height error SD ``σ_a·√(dt/(4ζω³))``.
   Spreading the correction over the ticks, and low-passing ``e`` with ``est_output_tau_s``
   (EKF2_TAU_POS), keeps the estimate smooth, as EKF2's output predictor does.
 * Velocity fixes (GPS velocity, optional: ``est_vel_bandwidth_rad_s`` > 0) arrive with the
@@ -115,7 +118,7 @@ class HeightEstimator:
                 1.0 if tau <= 0.0 else 1.0 - math.exp(-dt_s / tau))
             innov = self._innov_lp
             w = self._w
-            dz = 2.0 * w * innov * dt_s
+            dz = 2.0 * cfg.est_damping * w * innov * dt_s
             dv = w * w * innov * dt_s
             w_v = cfg.est_vel_bandwidth_rad_s
             if w_v > 0.0:

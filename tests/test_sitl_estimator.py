@@ -185,3 +185,42 @@ def test_accel_weight_under_reports_fast_motion() -> None:
     assert short_full == pytest.approx(1.0, abs=0.05)
     assert short_part == pytest.approx(0.8, abs=0.05)
     assert z_end == pytest.approx(z_true, abs=0.02)
+
+
+def test_damping_sets_the_fix_response() -> None:
+    """With ``est_damping`` ζ a step of the height fixes is followed as
+    (2ζωs + ω²)/(s² + 2ζωs + ω²): the time to 50 % and the overshoot are that system's
+    (scipy.signal.step); ζ = 1 is the critically damped filter of the other tests."""
+    from scipy import signal
+
+    w, zeta = 2.0, 0.5
+    t_ref, y_ref = signal.step(([2.0 * zeta * w, w * w], [1.0, 2.0 * zeta * w, w * w]), N=20001)
+    t50_ref = float(t_ref[next(i for i, y in enumerate(y_ref) if y >= 0.5)])
+    est = HeightEstimator(_cfg(est_bandwidth_rad_s=w, est_damping=zeta, est_height_rate_hz=100.0))
+    _run(est, 100)
+    t50 = None
+    low = -1.0
+    for k in range(1000):
+        est.update(time_s=1.0 + k * _DT, z_true_m=-2.0, az_true_m_s2=0.0, dt_s=_DT)
+        low = min(low, est.z_m)
+        if t50 is None and est.z_m <= -1.5:
+            t50 = k * _DT
+    assert t50 == pytest.approx(t50_ref, abs=0.015)
+    assert -1.0 - low == pytest.approx(max(y_ref), rel=0.02)  # overshoot (≈ 1.3 at ζ = 0.5)
+    assert max(y_ref) > 1.2
+
+
+@pytest.mark.parametrize("zeta", [0.5, 1.0])
+def test_accel_noise_gives_the_predicted_height_error(zeta: float) -> None:
+    """White accelerometer noise σ_a per tick drives the height error through
+    1/(s² + 2ζωs + ω²): its SD is σ_a·√(dt/(4ζω³)) (±15 % over 1000 s)."""
+    sa, w = 1.2, 2.5
+    est = HeightEstimator(_cfg(est_bandwidth_rad_s=w, est_damping=zeta, est_height_rate_hz=100.0,
+                               est_accel_noise_m_s2=sa, seed=4))
+    err = []
+    for k in range(100000):
+        est.update(time_s=k * _DT, z_true_m=-1.0, az_true_m_s2=0.0, dt_s=_DT)
+        if k >= 500:
+            err.append(est.z_m + 1.0)
+    expected = sa * math.sqrt(_DT / (4.0 * zeta * w**3))
+    assert statistics.pstdev(err) == pytest.approx(expected, rel=0.15)

@@ -107,7 +107,8 @@ class FullStackOptions:
     have settled before the drop (the payload's weight makes the entry transient last
     several seconds; the daemon's 2 s default drops in it). max_attempts: flights per case
     when the outcome is one of :data:`RETRY_CODES`. vehicle: ``builtin`` (``python -m sitl``)
-    or ``px4`` (the PX4 SIH rig, :mod:`sitl.px4sih`; its ``autopilot`` is px4)."""
+    or ``px4`` (the PX4 SIH rig, :mod:`sitl.px4sih`; its ``autopilot`` is px4). rig_args: more
+    arguments of ``python -m sitl.px4sih`` (e.g. ``--ulog``, ``--instance``)."""
 
     design_file: Path
     plant: PlantConfig
@@ -127,6 +128,7 @@ class FullStackOptions:
     steady_s: float = 2.0
     max_attempts: int = 2
     vehicle: str = "builtin"
+    rig_args: tuple[str, ...] = ()
 
 
 def _toml_value(v: Any) -> str:
@@ -246,7 +248,7 @@ def fly_case_full(case: Case, opts: FullStackOptions) -> CaseResult:
             rootfs=d / "px4-rootfs",
             stderr_path=sitl_log,
             env=env,
-            extra_args=("--seed", str(opts.seeds[case.mass_kg])),
+            extra_args=("--seed", str(opts.seeds[case.mass_kg]), *opts.rig_args),
         )
     else:
         sitl_process = running_sitl(
