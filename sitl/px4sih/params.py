@@ -4,7 +4,8 @@ Starts PX4 (SIH quadrotor X, fresh root file system, the rig's estimator paramet
 each parameter over MAVLink (PARAM_REQUEST_READ) and prints one JSON object name → value.
 Without names it reads :data:`AIRFRAME_PARAMS`: SIH's airframe (mass, thrust, lag, drag,
 arm lengths, inertia) and PX4's multicopter position/attitude controller gains and limits,
-the numbers a model of the vehicle needs.
+and :data:`ESTIMATOR_PARAMS`: what EKF2 and the position controller do with the vision and
+the accelerometer, the numbers a model of the vehicle needs.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from sitl.process import free_tcp_port
 from sitl.px4sih.launcher import PX4_SITL_DIR_ENV, px4_sitl_dir
 from sitl.px4sih.rig import Px4SihRig, RigConfig
 
-__all__ = ["AIRFRAME_PARAMS", "read_params"]
+__all__ = ["AIRFRAME_PARAMS", "ESTIMATOR_PARAMS", "read_params"]
 
 AIRFRAME_PARAMS = (
     "SIH_MASS", "SIH_T_MAX", "SIH_Q_MAX", "SIH_T_TAU", "SIH_KDV", "SIH_KDW",
@@ -35,6 +36,12 @@ AIRFRAME_PARAMS = (
     "MC_ROLL_P", "MC_PITCH_P", "MC_ROLLRATE_P", "MC_ROLLRATE_I", "MC_ROLLRATE_D",
     "MC_PITCHRATE_P", "MC_PITCHRATE_I", "MC_PITCHRATE_D", "MC_YAW_P", "MC_YAWRATE_P",
     "THR_MDL_FAC", "IMU_GYRO_RATEMAX", "IMU_GYRO_CUTOFF", "IMU_DGYRO_CUTOFF",
+)  # fmt: skip
+
+ESTIMATOR_PARAMS = (
+    "EKF2_EV_CTRL", "EKF2_HGT_REF", "EKF2_EV_DELAY", "EKF2_EV_NOISE_MD", "EKF2_EVP_NOISE",
+    "EKF2_ACC_NOISE", "EKF2_ACC_B_NOISE", "EKF2_TAU_POS", "EKF2_TAU_VEL", "EKF2_DELAY_MAX",
+    "IMU_ACCEL_CUTOFF", "MPC_VEL_LP", "MPC_VEL_NF_FRQ", "MPC_VELD_LP",
 )  # fmt: skip
 
 
@@ -64,14 +71,15 @@ def read_params(names: Sequence[str], *, sitl_dir: Path, instance: int = 0) -> d
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m sitl.px4sih.params", description=__doc__)
-    p.add_argument("names", nargs="*", help=f"parameters (default: {len(AIRFRAME_PARAMS)})")
+    n_default = len(AIRFRAME_PARAMS) + len(ESTIMATOR_PARAMS)
+    p.add_argument("names", nargs="*", help=f"parameters (default: {n_default})")
     p.add_argument("--instance", type=int, default=0)
     args = p.parse_args(argv)
     sitl_dir = px4_sitl_dir()
     if sitl_dir is None:
         print(f"{PX4_SITL_DIR_ENV} must name a PX4 SITL build (bin/px4)", file=sys.stderr)
         return 2
-    names = [n.upper() for n in args.names] or list(AIRFRAME_PARAMS)
+    names = [n.upper() for n in args.names] or [*AIRFRAME_PARAMS, *ESTIMATOR_PARAMS]
     values = read_params(names, sitl_dir=sitl_dir, instance=args.instance)
     print(json.dumps({k: round(v, 6) for k, v in values.items()}, indent=1))
     return 0
