@@ -200,7 +200,6 @@ class FailsafeConfig(_Model):
     reconnect_initial_s: float = Field(0.5, gt=0.0)
     reconnect_max_s: float = Field(8.0, gt=0.0)
     reconnect_jitter: float = Field(0.25, ge=0.0, le=1.0)
-    resume_offboard_after_reconnect: bool = False
     #: Offboard entry is refused when the mocap altitude and the autopilot's altitude differ
     #: by more than this, metres (the two frames disagree: a jump at the switch).
     max_mocap_autopilot_dz_m: float = Field(0.1, gt=0.0)

@@ -1,4 +1,5 @@
-"""Mission client of the companion daemon: ``takeoff``, ``goto``, ``drop``, ``land``, ``status``.
+"""Mission client of the companion daemon: ``takeoff``, ``goto``, ``drop``, ``land``, ``abort``,
+``status``.
 
 >>> from mission import drop_sync  # doctest: +SKIP
 >>> report = drop_sync(0.095, dob="hybrid")  # doctest: +SKIP
@@ -15,6 +16,8 @@ from mission.client import (
     MissionError,
     MissionTimeoutError,
     MissionUnreachableError,
+    abort,
+    abort_sync,
     drop,
     drop_sync,
     goto,
@@ -39,6 +42,8 @@ __all__ = [
     "Reply",
     "ReplyCode",
     "StatusReply",
+    "abort",
+    "abort_sync",
     "drop",
     "drop_sync",
     "goto",

@@ -6,6 +6,7 @@
     python -m mission drop 0.095 --dob hybrid --json
     python -m mission goto 1.0 0.5
     python -m mission land
+    python -m mission abort
     python -m mission status --json
 
 Common options (after the command): ``--json`` prints the reply object as one JSON line,
@@ -68,12 +69,24 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("x_m", type=_number_or_string, metavar="X_M")
     p.add_argument("y_m", type=_number_or_string, metavar="Y_M")
     p.add_argument("--alt-m", type=_number_or_string, default=None, dest="alt_m")
-    sub.add_parser("land", parents=[common], help="land and disarm")
+    sub.add_parser("land", parents=[common], help="land and disarm (preempts any command)")
+    sub.add_parser(
+        "abort",
+        parents=[common],
+        help="hand control back now: stop any command, autopilot holds (if the mode was ours)",
+    )
     sub.add_parser("status", parents=[common], help="print the vehicle state")
     return parser
 
 
-_DEFAULT_TIMEOUT_S = {"takeoff": 60.0, "goto": 60.0, "drop": 30.0, "land": 60.0, "status": 5.0}
+_DEFAULT_TIMEOUT_S = {
+    "takeoff": 60.0,
+    "goto": 60.0,
+    "drop": 30.0,
+    "land": 60.0,
+    "abort": 10.0,
+    "status": 5.0,
+}
 
 
 def _args_of(ns: argparse.Namespace) -> dict[str, Any]:

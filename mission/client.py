@@ -47,6 +47,8 @@ __all__ = [
     "MissionError",
     "MissionTimeoutError",
     "MissionUnreachableError",
+    "abort",
+    "abort_sync",
     "drop",
     "drop_sync",
     "goto",
@@ -176,7 +178,7 @@ async def request(
 ) -> dict[str, Any]:
     """Send one mission request and return the raw reply dict.
 
-    :param cmd: ``takeoff``, ``drop``, ``goto``, ``land`` or ``status``.
+    :param cmd: ``takeoff``, ``drop``, ``goto``, ``land``, ``abort`` or ``status``.
     :param args: command fields (``{"mass_kg": 0.095}``), sent unchanged.
     :param timeout_s: reply timeout, s, > 0.
     :raises MissionTimeoutError: no reply in ``timeout_s``.
@@ -264,6 +266,18 @@ async def land(
     return await _typed("land", Reply, {}, common)
 
 
+async def abort(
+    *,
+    vehicle: str = DEFAULT_VEHICLE,
+    connect: str = DEFAULT_CONNECT,
+    timeout_s: float = 10.0,
+    token: bytes | None = None,
+) -> Reply:
+    """Hand control back now (any running command replies ``aborted``); returns at once."""
+    common = {"vehicle": vehicle, "connect": connect, "timeout_s": timeout_s, "token": token}
+    return await _typed("abort", Reply, {}, common)
+
+
 async def status(
     *,
     vehicle: str = DEFAULT_VEHICLE,
@@ -294,6 +308,11 @@ def drop_sync(mass_kg: float, **kwargs: Any) -> DropReport:
 def land_sync(**kwargs: Any) -> Reply:
     """Blocking :func:`land`."""
     return asyncio.run(land(**kwargs))
+
+
+def abort_sync(**kwargs: Any) -> Reply:
+    """Blocking :func:`abort`."""
+    return asyncio.run(abort(**kwargs))
 
 
 def status_sync(**kwargs: Any) -> StatusReply:

@@ -23,7 +23,15 @@ def test_daemon_config_defaults_fly_the_sitl() -> None:
     assert cfg.payload.release.method == "gripper"
     assert cfg.failsafe.stale_mocap_timeout_s == pytest.approx(0.2)
     assert cfg.failsafe.stale_mocap_action == "hold"
-    assert cfg.failsafe.resume_offboard_after_reconnect is False
+
+
+def test_daemon_config_has_no_resume_after_reconnect(tmp_path: Path) -> None:
+    """Resuming offboard after a link restore would take control back without a request:
+    the option is gone, and a config that still sets it is refused at start-up."""
+    p = tmp_path / "c.toml"
+    p.write_text("[failsafe]\nresume_offboard_after_reconnect = true\n")
+    with pytest.raises(ConfigError, match="resume_offboard_after_reconnect"):
+        load_config(p)
 
 
 def test_daemon_config_toml_overrides(tmp_path: Path) -> None:

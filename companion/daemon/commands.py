@@ -1,10 +1,27 @@
 """The mission API's command handlers: takeoff, goto, drop (:mod:`companion.daemon.drop`),
-land and status."""
+land, abort and status.
+
+Authority (the autopilot and the pilot always win):
+
+* ``land`` and ``abort`` are never refused. They preempt whatever runs (``takeoff``, ``goto``,
+  ``drop``, an earlier ``land``: :meth:`CommandSlot.preempt`), which replies ``aborted``.
+  ``land`` stops commanding and tells the autopilot to land, whatever its mode: it is the
+  operator's explicit request. ``abort`` stops commanding and, only if the autopilot is in a
+  mode the daemon commanded (its offboard, its take-off, its land), switches it to hold;
+  otherwise it sends nothing (the autopilot or the pilot already has the vehicle).
+* ``takeoff`` on the ground arms and climbs, then takes control in offboard. ``takeoff`` in
+  the air takes control only if the flight mode is the daemon's: it is in control already, or
+  the autopilot is still in the hold the daemon handed back to (after ``abort``, a stale-mocap
+  handback, a take-off that ended in hold). After a mode the daemon did not command (a battery
+  or geofence LAND/RTL, the offboard-loss failsafe after a lost link, an RC switch to
+  POSCTL/ALTCTL, a ground station's HOLD) it is refused ``not_offboard``: re-entering offboard
+  from there would override the autopilot's or the pilot's decision. The operator's ways on
+  from there are ``land``, or the pilot flies and lands.
+"""
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import math
 import sys
@@ -14,7 +31,7 @@ from typing import Any
 
 from companion.config import CompanionConfig
 from companion.daemon import preflight
-from companion.daemon.busy import CommandSlot
+from companion.daemon.busy import CommandSlot, PreemptedError
 from companion.daemon.control_loop import ControlLoop
 from companion.daemon.drop import DropSequence
 from companion.daemon.failsafe import Failsafe
@@ -28,6 +45,7 @@ from companion.flight.sequencer import FlightSequencer
 from companion.flightlog.recorder import FlightRecorder
 from companion.tasks import wait_until
 from companion.wire.mission import (
+    AbortRequest,
     DropRequest,
     GotoRequest,
     LandRequest,
@@ -117,35 +135,61 @@ class MissionCommands:
                 ReplyCode.PREFLIGHT,
                 preflight.format_findings(preflight.errors(self.preflight_findings)),
             )
+        st = self.link.state
+        on_ground = not st.armed or st.landed_state == "ON_GROUND"
+        if not on_ground and not self._may_take_control():
+            auth = self.link.authority
+            return refuse(
+                ReplyCode.NOT_OFFBOARD,
+                f"in the air in {st.flight_mode}, a mode the daemon did not command"
+                + (f" (it yielded to {auth.overridden_by})" if auth.overridden_by else "")
+                + ": control is not taken back; land, or let the pilot fly",
+            )
+        try:
+            async with self.slot.hold("takeoff"):
+                return await self._takeoff(req, on_ground=on_ground)
+        except PreemptedError as exc:
+            return aborted(str(exc))
+
+    def _may_take_control(self) -> bool:
+        """In the air: the daemon commands already, or the autopilot is in the mode the daemon
+        handed back to (or commanded) with no other mode in between."""
+        if self.sequencer.controlling and self.failsafe.reason is None:
+            return True
+        return self.link.authority.owned
+
+    async def _takeoff(self, req: TakeoffRequest, *, on_ground: bool) -> dict[str, Any]:
         h = self.config.hover
-        with self.slot.hold("takeoff"):
-            try:
-                async with asyncio.timeout(h.takeoff_timeout_s):
-                    st = self.link.state
-                    if not st.armed or st.landed_state == "ON_GROUND":
-                        assert self.mocap.latest is not None
-                        self.z_ground_m = self.mocap.latest.pose.z_m
-                        await self.link.arm()
-                        await self.link.takeoff(req.alt_m)
-                        target = self.z_ground_m + req.alt_m - 0.1
-                        await wait_until(
-                            lambda: self._above(target) and st.landed_state == "IN_AIR"
-                        )
-                        # The autopilot's climb has ended: at the altitude, no longer moving.
-                        z_alt = self.z_ground_m + req.alt_m
-                        await wait_until(lambda: self._near(z_alt, h.tolerance_m, h.max_speed_m_s))
-                    self.failsafe.clear()
-                    await self.offboard.enter(self.z_ground_m + req.alt_m)
-                    if h.settle_s > 0.0:
-                        await asyncio.sleep(h.settle_s)
-                    await wait_until(lambda: self.hover.hovering)
-            except OffboardRefusedError as exc:
-                return aborted(f"offboard refused: {exc}")
-            except TimeoutError:
-                return aborted("takeoff did not settle in time")
-            except Exception as exc:
-                log.exception("takeoff failed")
-                return aborted(f"takeoff failed: {exc}")
+        try:
+            async with asyncio.timeout(h.takeoff_timeout_s):
+                st = self.link.state
+                if on_ground:
+                    assert self.mocap.latest is not None
+                    self.z_ground_m = self.mocap.latest.pose.z_m
+                    await self.link.arm()
+                    await self.link.takeoff(req.alt_m)
+                    target = self.z_ground_m + req.alt_m - 0.1
+                    await wait_until(lambda: self._above(target) and st.landed_state == "IN_AIR")
+                    # The autopilot's climb has ended: at the altitude, no longer moving.
+                    z_alt = self.z_ground_m + req.alt_m
+                    await wait_until(lambda: self._near(z_alt, h.tolerance_m, h.max_speed_m_s))
+                if not self._may_take_control():  # the autopilot or pilot took over
+                    return aborted(
+                        f"flight mode {st.flight_mode} not commanded by the daemon: "
+                        "control not taken"
+                    )
+                self.failsafe.clear()
+                await self.offboard.enter(self.z_ground_m + req.alt_m)
+                if h.settle_s > 0.0:
+                    await asyncio.sleep(h.settle_s)
+                await wait_until(lambda: self.hover.hovering)
+        except OffboardRefusedError as exc:
+            return aborted(f"offboard refused: {exc}")
+        except TimeoutError:
+            return aborted("takeoff did not settle in time")
+        except Exception as exc:
+            log.exception("takeoff failed")
+            return aborted(f"takeoff failed: {exc}")
         return dict(_OK)
 
     async def drop(self, req: DropRequest) -> dict[str, Any]:
@@ -164,64 +208,112 @@ class MissionCommands:
             return refuse(
                 ReplyCode.NOT_OFFBOARD, "goto needs the daemon in control (take off first)"
             )
+        try:
+            async with self.slot.hold("goto"):
+                return await self._goto(req)
+        except PreemptedError as exc:
+            return aborted(str(exc))
+
+    async def _goto(self, req: GotoRequest) -> dict[str, Any]:
         h, law = self.config.hover, self.law
         x0, y0 = law.reference_xy_m
         z0 = law.z_ref_m
         z1 = z0 if req.alt_m is None else self.z_ground_m + req.alt_m
         dist_m = math.dist((x0, y0, z0), (req.x_m, req.y_m, z1))
         duration_s = dist_m / h.goto_speed_m_s
-        with self.slot.hold("goto"):
-            try:
-                async with asyncio.timeout(duration_s + h.takeoff_timeout_s):
-                    t0 = time.monotonic()
-                    while True:
-                        elapsed = (time.monotonic() - t0) / duration_s if duration_s > 0 else 1.0
-                        f = min(1.0, elapsed)
-                        law.set_reference(
-                            z_ref_m=z0 + f * (z1 - z0),
-                            x_m=x0 + f * (req.x_m - x0),
-                            y_m=y0 + f * (req.y_m - y0),
-                            yaw_deg=law.yaw_deg,
-                        )
-                        if f >= 1.0:
-                            break
-                        await asyncio.sleep(0.02)
-                        if self.failsafe.reason is not None or not self.sequencer.controlling:
-                            return aborted("control lost during goto")
+        try:
+            async with asyncio.timeout(duration_s + h.takeoff_timeout_s):
+                t0 = time.monotonic()
+                while True:
+                    elapsed = (time.monotonic() - t0) / duration_s if duration_s > 0 else 1.0
+                    f = min(1.0, elapsed)
+                    law.set_reference(
+                        z_ref_m=z0 + f * (z1 - z0),
+                        x_m=x0 + f * (req.x_m - x0),
+                        y_m=y0 + f * (req.y_m - y0),
+                        yaw_deg=law.yaw_deg,
+                    )
+                    if f >= 1.0:
+                        break
+                    await asyncio.sleep(0.02)
+                    if self.failsafe.reason is not None or not self.sequencer.controlling:
+                        return aborted("control lost during goto")
 
-                    def arrived() -> bool:
-                        lp = self.mocap.latest
-                        return (
-                            lp is not None
-                            and self.hover.hovering
-                            and math.hypot(lp.pose.x_m - req.x_m, lp.pose.y_m - req.y_m)
-                            <= h.tolerance_m
-                        )
+                def arrived() -> bool:
+                    lp = self.mocap.latest
+                    return (
+                        lp is not None
+                        and self.hover.hovering
+                        and math.hypot(lp.pose.x_m - req.x_m, lp.pose.y_m - req.y_m)
+                        <= h.tolerance_m
+                    )
 
-                    await wait_until(arrived)
-            except TimeoutError:
-                return aborted("goto did not arrive in time")
+                await wait_until(arrived)
+        except TimeoutError:
+            return aborted("goto did not arrive in time")
         self.recorder.event(time.monotonic(), "mode", action="goto", x_m=req.x_m, y_m=req.y_m)
         return dict(_OK)
 
     async def land(self, req: LandRequest) -> dict[str, Any]:
-        if self.slot.busy:
-            return refuse(ReplyCode.BUSY, f"{self.slot.busy} in progress")
-        with self.slot.hold("land"):
-            try:
-                self.sequencer.disengage()
-                if self.link.state.flight_mode == "OFFBOARD":
-                    with contextlib.suppress(Exception):
-                        await self.link.offboard.stop()
-                await self.link.land()
-                self.recorder.event(time.monotonic(), "mode", action="land")
-                async with asyncio.timeout(self.config.hover.takeoff_timeout_s):
-                    await wait_until(lambda: self.link.state.landed_state == "ON_GROUND")
-                self.failsafe.clear()
-            except Exception as exc:
-                log.exception("land failed")
-                return aborted(f"land failed: {exc}")
+        """Never refused: preempts any running command, stops commanding, tells the
+        autopilot to land and replies once it reports the vehicle on the ground."""
+        preempted = await self.slot.preempt("land")
+        self.sequencer.disengage()
+        self.failsafe.clear()
+        try:
+            async with self.slot.hold("land"):
+                try:
+                    await self.link.land()
+                    self.recorder.event(
+                        time.monotonic(), "mode", action="land", preempted=preempted
+                    )
+                    async with asyncio.timeout(self.config.hover.takeoff_timeout_s):
+                        await wait_until(lambda: self.link.state.landed_state == "ON_GROUND")
+                except (TimeoutError, asyncio.CancelledError):
+                    raise
+                except Exception as exc:
+                    log.exception("land failed")
+                    return aborted(f"land failed: {exc}")
+        except PreemptedError as exc:
+            return aborted(str(exc))
+        except TimeoutError:
+            return aborted("not on the ground in time")
         return dict(_OK)
+
+    async def abort(self, req: AbortRequest) -> dict[str, Any]:
+        """Never refused: preempts any running command and hands control back now. The
+        autopilot is switched to hold only if its mode is the daemon's (see the module
+        docstring); otherwise nothing is sent."""
+        preempted = await self.slot.preempt("abort")
+        was = self.sequencer.controlling
+        self.sequencer.disengage()
+        self.failsafe.clear()
+        link = self.link
+        mode = link.state.flight_mode
+        own = link.authority.owned
+        hold = own and link.state.armed and link.state.landed_state != "ON_GROUND"
+        self.recorder.event(
+            time.monotonic(),
+            "mode",
+            action="abort",
+            preempted=preempted,
+            was_controlling=was,
+            flight_mode=mode,
+            hold=hold,
+        )
+        if hold:
+            try:
+                async with asyncio.timeout(self.config.hover.takeoff_timeout_s):
+                    await link.hold()
+            except Exception as exc:
+                log.error("abort: hold failed: %s", exc)
+                return aborted(f"control stopped; hold failed: {exc}")
+        return {
+            **_OK,
+            "preempted": preempted,
+            "flight_mode": mode,
+            "hold_commanded": hold,
+        }
 
     async def status(self, req: StatusRequest) -> dict[str, Any]:
         link, st = self.link, self.link.state
@@ -241,6 +333,8 @@ class MissionCommands:
             "log": str(self.log_path) if self.log_path else None,
             "controlling": self.sequencer.controlling,
             "busy": self.slot.busy,
+            "mode_owned": link.authority.owned,
+            "mode_overridden_by": link.authority.overridden_by,
             "mode": self.config.control.mode,
             "dob": self.law.dob_mode,
             "autopilot": link.autopilot,

@@ -1,6 +1,12 @@
 """The control loop: every mocap frame through the flight sequencer, event-driven at the mocap
-rate, plus the checks that must run every iteration (stale mocap, the autopilot leaving
-offboard) and the systemd watchdog feed."""
+rate, plus the checks that must run every iteration (stale mocap, a flight mode the daemon did
+not command) and the systemd watchdog feed.
+
+Liveness: setpoints leave only from :meth:`FlightSequencer.step` here (raw MAVLink, nothing
+re-sends them; :mod:`companion.daemon.vehicle_link`), so if this loop stops stepping (a hung
+event loop, a blocking call) the autopilot gets no setpoint from the next sample on and its own
+offboard-loss failsafe (PX4 COM_OF_LOSS_T) fires, whether or not systemd's watchdog is there to
+restart the daemon."""
 
 from __future__ import annotations
 
@@ -60,9 +66,18 @@ class ControlLoop:
         self._stall_s = 0.0
 
     def request_stall(self, duration_s: float) -> None:
-        """Test hook (``debug.allow_stall``): the next iteration stops for ``duration_s``."""
+        """Test hook (``debug.allow_stall``): the next iteration blocks the whole event loop
+        for ``duration_s`` (a hung loop: no setpoint, no watchdog feed, no mission reply)."""
         self._stall_s = duration_s
         self.mocap.wake()
+
+    def _mode_taken(self) -> bool:
+        """The autopilot or the pilot has taken the mode: in offboard the autopilot reports
+        another mode, or (in any phase) a mode the daemon did not command appeared."""
+        mode = self.link.state.flight_mode
+        if self.sequencer.phase is Phase.OFFBOARD and mode not in ("OFFBOARD", "UNKNOWN"):
+            return True
+        return self.link.authority.overridden_by is not None
 
     async def run(self) -> None:
         timeout_s = self.config.failsafe.stale_mocap_timeout_s
@@ -74,9 +89,10 @@ class ControlLoop:
             self.running.set()
             if self._stall_s > 0.0:  # debug.allow_stall test hook: a stuck control loop
                 stall_s, self._stall_s = self._stall_s, 0.0
-                log.warning("debug stall: control loop stopped for %.2f s", stall_s)
+                log.warning("debug stall: event loop blocked for %.2f s", stall_s)
                 self.recorder.event(time.monotonic(), "debug_stall", duration_s=stall_s)
-                await asyncio.sleep(stall_s)
+                # Deliberately blocking: the hook stands for a hung event loop.
+                time.sleep(stall_s)  # noqa: ASYNC251
                 continue
             if not batch:
                 # Decide on the pose's age, not on the wait: after the loop was blocked (GIL,
@@ -84,11 +100,7 @@ class ControlLoop:
                 if seq.controlling and fs.reason is None and self.mocap.age_s() > timeout_s:
                     fs.trigger("stale_mocap")
                 continue
-            if (
-                seq.phase is Phase.OFFBOARD
-                and self.link.state.flight_mode not in ("OFFBOARD", "UNKNOWN")
-                and fs.reason is None
-            ):
+            if seq.controlling and fs.reason is None and self._mode_taken():
                 fs.trigger("offboard_lost")
             self.caught_up_samples += len(batch) - 1
             # Nothing is stepped or sent while the link is down or a failsafe is being handled.

@@ -75,6 +75,16 @@ class LearningSignalSource(Protocol):
     def get(self, mass_kg: float, method: str) -> NDArray[np.float64]: ...
 
 
+async def _first_set(*events: asyncio.Event) -> None:
+    """Wait until one of ``events`` is set."""
+    waits = [asyncio.ensure_future(e.wait()) for e in events]
+    try:
+        await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for w in waits:
+            w.cancel()
+
+
 class DropSequence:
     """``drop(mass)`` of the mission API, given the daemon's parts."""
 
@@ -205,7 +215,9 @@ class DropSequence:
         if refusal is not None:
             return refusal
         m = float(mass_kg)
-        with self.slot.hold("drop"):
+        # Not cancellable: a land/abort preempting the drop is seen in the window wait below
+        # (the payload-state writes and the release ack always finish).
+        async with self.slot.hold("drop", cancellable=False):
             d_l: NDArray[np.float64] | None = None
             if dob == "hybrid":
                 d_l, refusal = await self._learning_signal(m, meth)
@@ -293,10 +305,10 @@ class DropSequence:
         try:
             async with asyncio.timeout(cfg.payload.window_s + 3.0):
                 while not law.drop_window_done:
-                    if self.failsafe.reason is not None:
+                    if self.failsafe.reason is not None or self.slot.preempted.is_set():
                         break
                     self.control.window_done.clear()
-                    await self.control.window_done.wait()
+                    await _first_set(self.control.window_done, self.slot.preempted)
         except TimeoutError:
             pass
         report: dict[str, Any] = {
@@ -308,10 +320,13 @@ class DropSequence:
             "release_result": result,
         }
         if not law.drop_window_done:
+            why = self.failsafe.reason
+            if self.slot.preempted_by is not None:
+                why = f"preempted by {self.slot.preempted_by}"
             report.update(
                 completed=False,
                 code=ReplyCode.ABORTED,
-                error=f"window incomplete ({self.failsafe.reason})",
+                error=f"window incomplete ({why})",
             )
         else:
             w = law.drop_window()

@@ -1,14 +1,23 @@
-"""The daemon's failsafe and link state machine.
+"""The daemon's failsafe and link state machine. The autopilot and the pilot always win.
 
 * stale mocap (no pose for ``failsafe.stale_mocap_timeout_s``) → no setpoint is computed from
-  stale data: commanding stops and the autopilot is told to hold (or land, per
-  ``failsafe.stale_mocap_action``);
-* the autopilot leaving offboard on its own (its offboard-loss failsafe, a pilot) →
-  ``offboard_lost``: commanding stops, offboard stop → hold;
-* MAVLink link lost → ``link_lost``: commanding stops; after the reconnect offboard is resumed
-  only if ``failsafe.resume_offboard_after_reconnect``, else the autopilot is told to hold.
+  stale data: commanding stops and, if the autopilot is still in the offboard mode the daemon
+  commanded, it is told to hold (or land, per ``failsafe.stale_mocap_action``); the daemon is
+  the one giving up here, so it hands back;
+* any flight mode the daemon did not command (the autopilot's offboard-loss, battery or
+  geofence failsafe, an RC switch, a ground station; see
+  :class:`~companion.daemon.authority.ModeAuthority`) → ``offboard_lost``: commanding stops at
+  once and **no** mode command is sent, then or later: the autopilot or the pilot has the
+  vehicle;
+* MAVLink link lost → ``link_lost``: commanding stops. The autopilot's own offboard-loss
+  failsafe acts on the silence. When the link is back nothing is commanded and control is not
+  resumed: the mode may have changed meanwhile (the autopilot's failsafe did change it) and
+  taking it back would override that.
 
-Every transition is logged as a ``failsafe`` event and shown in ``status``.
+A failsafe stays latched (``status`` shows it) until a new explicit request (``takeoff``,
+``land``, ``abort``) clears it; only such a request lets the daemon command again. Every
+transition is logged as a ``failsafe`` event with the action taken (``hold``, ``land`` or
+``none``).
 """
 
 from __future__ import annotations
@@ -20,7 +29,6 @@ import time
 
 from companion.config import CompanionConfig
 from companion.daemon.mocap_input import MocapInput
-from companion.daemon.offboard import OffboardEntry
 from companion.daemon.vehicle_link import VehicleLink
 from companion.flight.sequencer import FlightSequencer
 from companion.flightlog.recorder import FlightRecorder
@@ -29,10 +37,13 @@ __all__ = ["Failsafe"]
 
 log = logging.getLogger(__name__)
 
+#: How long the hold (or land) of a stale-mocap handback may take.
+_ACTION_TIMEOUT_S = 3.0
+
 
 class Failsafe:
-    """:meth:`trigger` is called from the control loop; :meth:`run` carries out the actions
-    (hold, land) and follows the link."""
+    """:meth:`trigger` is called from the control loop; :meth:`run` carries out the handback
+    of a stale-mocap failsafe and follows the link."""
 
     def __init__(
         self,
@@ -41,30 +52,29 @@ class Failsafe:
         link: VehicleLink,
         sequencer: FlightSequencer,
         mocap: MocapInput,
-        offboard: OffboardEntry,
         recorder: FlightRecorder,
     ) -> None:
         self.config = config
         self.link = link
         self.sequencer = sequencer
         self.mocap = mocap
-        self.offboard = offboard
         self.recorder = recorder
         #: The active failsafe (``stale_mocap``, ``offboard_lost``, ``link_lost``) or None.
         self.reason: str | None = None
         self._wakeup = asyncio.Event()
-        self._resume_after_reconnect = False
 
     def clear(self) -> None:
         self.reason = None
 
     def trigger(self, reason: str) -> None:
-        """Stop commanding now and hand control back to the autopilot (in :meth:`run`)."""
+        """Stop commanding now. For ``stale_mocap`` the daemon hands its offboard mode back
+        (in :meth:`run`); for anything else the autopilot already has the vehicle and nothing
+        is commanded."""
         self.reason = reason
         self.sequencer.disengage()
         age = self.mocap.age_s()
         fs = self.config.failsafe
-        action = fs.stale_mocap_action if reason == "stale_mocap" else "hold"
+        action = fs.stale_mocap_action if reason == "stale_mocap" else "none"
         self.recorder.event(
             time.monotonic(),
             "failsafe",
@@ -73,8 +83,15 @@ class Failsafe:
             action=action,
             mocap_age_s=None if math.isinf(age) else age,
         )
-        log.error("failsafe: %s; handing control back to the autopilot", reason)
-        self._wakeup.set()
+        if reason == "stale_mocap":
+            log.error("failsafe: %s; handing control back to the autopilot (%s)", reason, action)
+            self._wakeup.set()
+        else:
+            log.error(
+                "failsafe: %s (flight mode %s); control ended, no mode commanded",
+                reason,
+                self.link.state.flight_mode,
+            )
 
     async def run(self) -> None:
         async with asyncio.TaskGroup() as tg:
@@ -82,17 +99,24 @@ class Failsafe:
             tg.create_task(self._link_loop(), name="link_loop")
 
     async def _action_loop(self) -> None:
+        link = self.link
         while True:
             await self._wakeup.wait()
             self._wakeup.clear()
+            # Only the offboard mode the daemon commanded is handed back: had the autopilot
+            # or the pilot switched meanwhile, that mode stands.
+            if not (link.authority.owned and link.state.flight_mode == "OFFBOARD"):
+                log.warning(
+                    "stale mocap: flight mode %s is not the daemon's; nothing commanded",
+                    link.state.flight_mode,
+                )
+                continue
             try:
-                if (
-                    self.reason == "stale_mocap"
-                    and self.config.failsafe.stale_mocap_action == "land"
-                ):
-                    await self.link.land()
-                else:
-                    await self.link.stop_offboard_hold()
+                async with asyncio.timeout(_ACTION_TIMEOUT_S):
+                    if self.config.failsafe.stale_mocap_action == "land":
+                        await link.land()
+                    else:
+                        await link.hold()
             except Exception as exc:
                 log.error("failsafe action failed: %s", exc)
 
@@ -106,21 +130,15 @@ class Failsafe:
                 was = self.sequencer.controlling
                 self.sequencer.disengage()
                 self.reason = "link_lost"
-                self.recorder.event(t, "failsafe", reason="link_lost", was_controlling=was)
-                self._resume_after_reconnect = was
+                self.recorder.event(
+                    t, "failsafe", reason="link_lost", was_controlling=was, action="none"
+                )
                 continue
-            self.recorder.event(t, "link_restored", reconnects=link.reconnects)
-            resume = self._resume_after_reconnect
-            if self.reason == "link_lost":
-                self.reason = None
-            if not resume:
-                continue
-            if not self.config.failsafe.resume_offboard_after_reconnect:
-                # Not resuming: make sure the autopilot holds and MAVSDK stops streaming.
-                self._wakeup.set()
-                continue
-            try:
-                await self.offboard.enter(self.sequencer.law.z_ref_m)
-                self.recorder.event(time.monotonic(), "mode", action="offboard_resumed")
-            except Exception as exc:
-                log.error("resuming offboard after reconnect failed: %s", exc)
+            # Back: nothing is commanded and control is not resumed (see the module docstring).
+            self.recorder.event(
+                t,
+                "link_restored",
+                reconnects=link.reconnects,
+                flight_mode=link.state.flight_mode,
+                failsafe=self.reason,
+            )

@@ -59,7 +59,7 @@ __all__ = ["Authenticator", "MissionApiServer", "MissionHandler", "mission_key"]
 _log = logging.getLogger(__name__)
 
 #: Commands served; ``goto`` is optional for the handler.
-SERVED_COMMANDS: tuple[str, ...] = ("takeoff", "drop", "goto", "land", "status")
+SERVED_COMMANDS: tuple[str, ...] = ("takeoff", "drop", "goto", "land", "abort", "status")
 
 #: ``authenticator(body) -> refusal code or None`` (see companion.daemon.auth).
 Authenticator = Callable[[dict[str, Any]], ReplyCode | None]
@@ -72,7 +72,8 @@ class MissionHandler(Protocol):
 
     The returned dict (or pydantic model) holds at least ``accepted`` and ``code`` (see
     :mod:`companion.wire.mission`); ``v``, ``cmd`` and ``request_id`` are filled in by the server.
-    A handler may also define ``async def goto(self, req: GotoRequest)``.
+    A handler may also define ``async def goto(self, req: GotoRequest)`` and
+    ``async def abort(self, req: AbortRequest)``.
     """
 
     async def takeoff(self, req: TakeoffRequest) -> ReplyLike: ...
@@ -124,7 +125,7 @@ class MissionApiServer(AsyncResource):
         vehicle: str,
         handler: MissionHandler,
         authenticator: Authenticator | None = None,
-        authenticate: Collection[str] = ("takeoff", "drop", "goto", "land"),
+        authenticate: Collection[str] = ("takeoff", "drop", "goto", "land", "abort"),
         max_request_bytes: int = MAX_REQUEST_BYTES,
         max_pending: int = 32,
     ) -> None:

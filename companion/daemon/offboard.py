@@ -1,5 +1,10 @@
 """Offboard entry in the daemon (engage the sequencer, let it stream, switch, confirm) and
-the handback."""
+the handback.
+
+The handback commands hold only if the autopilot is still in the offboard mode the daemon
+commanded (:attr:`VehicleLink.authority`): a mode the autopilot or the pilot chose is never
+replaced. An entry that is cancelled (a ``land``/``abort`` preempting the ``takeoff``,
+shutdown) stops commanding and sends nothing: whoever cancelled it commands the mode."""
 
 from __future__ import annotations
 
@@ -56,9 +61,10 @@ class OffboardEntry:
 
     async def enter(self, z_ref_m: float) -> None:
         """Engage and switch to offboard. On a refused, unconfirmed or interrupted switch
-        (a failsafe or ``land`` disengaged the sequencer meanwhile) it raises, having stopped
-        commanding; if the autopilot is in offboard by then, it is told to hold (the daemon
-        commanded that mode; any other mode, a pilot's or a failsafe's, is left alone)."""
+        (a failsafe disengaged the sequencer meanwhile) it raises, having stopped commanding;
+        if the autopilot is in the offboard mode the daemon commanded by then, it is told to
+        hold (any other mode, a pilot's or a failsafe's, is left alone; on a cancellation
+        nothing is commanded)."""
         rp = self.mocap.latest
         if rp is None:
             raise RuntimeError("no mocap pose to engage at")
@@ -88,6 +94,7 @@ class OffboardEntry:
             if not seq.controlling:  # disengaged while streaming
                 raise OffboardRefusedError("control stopped before the switch to offboard")
             await self.link.start_offboard()
+
             def confirmed() -> bool:
                 return seq.phase is Phase.OFFBOARD
 
@@ -95,10 +102,12 @@ class OffboardEntry:
                 await wait_until(lambda: confirmed() or not seq.controlling)
             if not confirmed():
                 raise OffboardRefusedError("control stopped during the switch to offboard")
+        except asyncio.CancelledError:
+            seq.disengage()
+            raise
         except BaseException:
             seq.disengage()
-            if self.link.state.flight_mode == "OFFBOARD":
-                await self.hand_back("offboard entry failed")
+            await self.hand_back("offboard entry failed")
             raise
         self.recorder.event(
             time.monotonic(),
@@ -109,15 +118,33 @@ class OffboardEntry:
             engage_thrust_source=info.source,
         )
 
-    async def hand_back(self, reason: str) -> None:
-        """Stop commanding and hand control back to the autopilot (offboard stop → hold),
-        if the daemon was commanding or the autopilot is still in offboard."""
-        if not (self.sequencer.controlling or self.link.state.flight_mode == "OFFBOARD"):
-            return
+    async def hand_back(self, reason: str) -> bool:
+        """Stop commanding; if the autopilot is in the offboard mode the daemon commanded,
+        switch it to hold. Returns whether hold was commanded."""
+        was = self.sequencer.controlling
         self.sequencer.disengage()
-        self.recorder.event(time.monotonic(), "mode", action="handback", reason=reason)
+        link = self.link
+        own = link.authority.owned and link.state.flight_mode == "OFFBOARD"
+        if not (was or own):
+            return False
+        self.recorder.event(
+            time.monotonic(),
+            "mode",
+            action="handback",
+            reason=reason,
+            flight_mode=link.state.flight_mode,
+            hold=own,
+        )
+        if not own:
+            log.info(
+                "handback (%s): flight mode %s is not the daemon's; nothing commanded",
+                reason,
+                link.state.flight_mode,
+            )
+            return False
         try:
             async with asyncio.timeout(HANDBACK_TIMEOUT_S):
-                await self.link.stop_offboard_hold()
+                await link.hold()
         except Exception as exc:
             log.warning("handing control back (%s) failed: %s", reason, exc)
+        return True

@@ -13,7 +13,8 @@ the MAVLink link is still open, and the log is finished last):
 6. the systemd watchdog (:class:`~companion.daemon.watchdog.Watchdog`, fed by the control loop);
 7. the control supervisor: a TaskGroup of the control loop (:mod:`companion.daemon.control_loop`,
    once per mocap batch), the telemetry log (20 Hz) and the failsafe state machine
-   (:mod:`companion.daemon.failsafe`); leaving it hands control back (offboard stop → hold);
+   (:mod:`companion.daemon.failsafe`); leaving it hands control back (hold, if the autopilot
+   is still in the daemon's offboard mode);
 8. the mission API (:class:`~companion.daemon.mission_api.MissionApiServer`) with the command
    handlers (:mod:`companion.daemon.commands`, :mod:`companion.daemon.drop`);
 9. the debug-stall hook, if ``debug.allow_stall``.
@@ -167,7 +168,6 @@ class CompanionService(AsyncResource):
             link=link,
             sequencer=sequencer,
             mocap=mocap,
-            offboard=offboard,
             recorder=recorder,
         )
         control = ControlLoop(

@@ -12,13 +12,23 @@ API link, for values the daemon only samples (the 20 Hz ``/telemetry`` log, the 
 The callbacks update the state under a lock, so :meth:`VehicleState.to_log` never sees half an
 update.
 
-Hot path: MAVSDK's asyncio wrappers run every call in an executor thread (≈ 70 µs per ``await
-offboard.set_attitude``); the underlying ctypes call stores the setpoint and sends the datagram
-on the calling thread, ≈ 3 µs in a tight loop (50–110 µs median once every 10 ms, measured with
-``benchmarks/bench_mavsdk_send.py``: cold caches, and MAVSDK's own threads contend for its
-lock), so :meth:`send_attitude`, :meth:`send_position_ned` and :meth:`send_vision` call it
-directly on the event loop. Everything that waits for an ack
-(arm, takeoff, offboard start/stop, the release) goes through the asyncio API.
+Hot path: setpoints go out as raw MAVLink (SET_ATTITUDE_TARGET, SET_POSITION_TARGET_LOCAL_NED)
+through ``mavlink_direct``'s synchronous ``send_message``, on the event loop (the ctypes call
+packs and sends the datagram on the calling thread; the asyncio wrappers would add an executor
+round trip, ≈ 70 µs). Never through MAVSDK's offboard plugin: it re-sends the last setpoint at
+20 Hz on its own thread, so a hung event loop would keep feeding the autopilot's offboard-loss
+timer. Sent this way, a setpoint leaves only from a control step: when the control loop stops,
+the stream stops, and the autopilot's own offboard-loss failsafe (PX4 COM_OF_LOSS_T, ArduPilot
+GUID_TIMEOUT) takes over, with or without systemd. Offboard (GUIDED) is entered with a raw
+MAV_CMD_DO_SET_MODE for the same reason (MAVSDK's ``offboard.start`` needs, and starts, the
+plugin's re-sending). Everything that waits for an ack (arm, takeoff, the offboard switch,
+hold, land, the release) goes through the asyncio API.
+
+Mode authority: every mode command (:meth:`VehicleLink.takeoff`, :meth:`start_offboard`,
+:meth:`hold`, :meth:`land`) is announced to :attr:`VehicleLink.authority`
+(:class:`~companion.daemon.authority.ModeAuthority`) before it is sent, and every flight mode
+the autopilot reports is shown to it, so the daemon knows when a mode it did not command
+(a failsafe, the pilot) has taken over.
 
 Preflight parameters: at connect the link reads the autopilot parameters that
 :func:`companion.daemon.preflight.required_params` names for the detected autopilot and this
@@ -50,8 +60,8 @@ transport's); unset, the hot path only tests that the recorder is absent.
 
 Lost link: MAVSDK reports a system disconnected after 3 s without heartbeats. The link monitor
 then clears :attr:`VehicleLink.link_up` (the daemon stops commanding) and re-adds the
-connection with capped, jittered exponential backoff until the system is back; the daemon
-decides whether to resume offboard (``failsafe.resume_offboard_after_reconnect``).
+connection with capped, jittered exponential backoff until the system is back. Control is
+never resumed on a reconnect (:mod:`companion.daemon.failsafe`).
 """
 
 from __future__ import annotations
@@ -79,27 +89,45 @@ from mavsdk.asyncio.plugins.mocap import (
     PositionBody,
     VisionPositionEstimate,
 )
-from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync, PositionNedYaw
 from mavsdk.asyncio.plugins.param import ParamAsync, ParamError, ParamResult
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from companion.config import CompanionConfig
 from companion.daemon import preflight
+from companion.daemon.authority import ModeAuthority
 from companion.errors import VehicleLinkError
 from companion.tasks import AsyncResource, cancel_and_wait
 from companion.wire.frames import pose_to_ned
 from companion.wire.pose import Pose
 
-__all__ = ["SEND_TRACE_ENV", "VehicleLink", "VehicleState", "backoff_delays", "pose_covariance"]
+__all__ = [
+    "SEND_TRACE_ENV",
+    "ModeCommandError",
+    "VehicleLink",
+    "VehicleState",
+    "backoff_delays",
+    "euler_to_quaternion",
+    "pose_covariance",
+]
 
 log = logging.getLogger(__name__)
 
+MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_DO_SET_SERVO = 183
 MAV_CMD_DO_SET_ACTUATOR = 187
 MAV_CMD_DO_GRIPPER = 211
 GRIPPER_ACTION_RELEASE = 0
 MAV_RESULT_ACCEPTED = 0
 GUID_OPTIONS_THRUST = 8  # ArduPilot GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust is thrust
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+#: DO_SET_MODE custom mode (param2, param3) of offboard: PX4 main mode 6; ArduCopter GUIDED 4.
+OFFBOARD_CUSTOM_MODE = {"px4": (6.0, 0.0), "ardupilot": (4.0, 0.0)}
+#: SET_ATTITUDE_TARGET type_mask: body rates ignored (attitude and thrust only).
+_ATT_TYPE_MASK = 0b111
+#: SET_POSITION_TARGET_LOCAL_NED type_mask: velocity, acceleration and yaw rate ignored.
+_POS_TYPE_MASK = 8 | 16 | 32 | 64 | 128 | 256 | 2048
+_MAV_FRAME_LOCAL_NED = 1
+_DEG = math.pi / 180.0
 #: Environment variable: file for the setpoint send times (see the module docstring).
 SEND_TRACE_ENV = "COMPANION_SEND_TRACE"
 _SEND_TRACE_MAX = 1_000_000  # 2.8 h at 100 Hz, 8 MB
@@ -172,6 +200,28 @@ def pose_covariance(position_noise_m: float, attitude_noise_rad: float) -> list[
     return [variances[row] if col == row else 0.0 for row in range(6) for col in range(row, 6)]
 
 
+def euler_to_quaternion(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, ...]:
+    """The unit quaternion (w, x, y, z) of the intrinsic Z-Y-X (yaw, pitch, roll) rotation,
+    the attitude convention of SET_ATTITUDE_TARGET.
+
+    >>> [round(v, 6) for v in euler_to_quaternion(0.0, 0.0, math.pi / 2)]
+    [0.707107, 0.0, 0.0, 0.707107]
+    """
+    cr, sr = math.cos(roll_rad * 0.5), math.sin(roll_rad * 0.5)
+    cp, sp = math.cos(pitch_rad * 0.5), math.sin(pitch_rad * 0.5)
+    cy, sy = math.cos(yaw_rad * 0.5), math.sin(yaw_rad * 0.5)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+class ModeCommandError(RuntimeError):
+    """The autopilot refused a mode command (or never acknowledged it)."""
+
+
 class VehicleLink(AsyncResource):
     """Async context manager owning the MAVSDK instance and the telemetry loops."""
 
@@ -196,14 +246,18 @@ class VehicleLink(AsyncResource):
         self.autopilot_thrust: float | None = None
         self.autopilot_thrust_t_s = -math.inf
         self.link_changed = asyncio.Event()
+        #: Whether the autopilot's flight mode is the daemon's (see the module docstring).
+        self.authority = ModeAuthority()
         self._mavsdk: Mavsdk | None = None
         self._handle: Any = None
         self._system: System | None = None
         self._sysid = 1
         self._supervisor: asyncio.Task[None] | None = None
-        self._sp_att: Any = None
-        self._sp_pos: Any = None
         self._mocap_sync: Any = None
+        self._direct_sync: Any = None
+        self._sp_att = MavlinkMessage(message_name="SET_ATTITUDE_TARGET")
+        self._sp_pos = MavlinkMessage(message_name="SET_POSITION_TARGET_LOCAL_NED")
+        self._t0_s = time.monotonic()
         mc = config.mocap
         self._cov = Covariance(pose_covariance(mc.position_noise_m, mc.attitude_noise_rad))
         self._max_skew_us = round(mc.max_capture_skew_s * 1e6)
@@ -232,13 +286,14 @@ class VehicleLink(AsyncResource):
             await system.enable_timesync()
             self.telemetry = TelemetryAsync(system)
             self.action = ActionAsync(system)
-            self.offboard = OffboardAsync(system)
             self.mocap = MocapAsync(system)
             self.param = ParamAsync(system)
             self.direct = MavlinkDirectAsync(system)
             # The synchronous ctypes plugins behind the asyncio wrappers: non-blocking sends.
-            self._offboard_sync = self.offboard._plugin
+            self._direct_sync = self.direct._plugin
             self._mocap_sync = self.mocap._plugin
+            for msg in (self._sp_att, self._sp_pos):
+                msg.target_system_id, msg.target_component_id = self._sysid, 1
             self.link_up = self.state.connected = True
             await self._detect_autopilot(system)
             await self._read_hover_thrust()
@@ -379,6 +434,7 @@ class VehicleLink(AsyncResource):
             if mode.name != self.state.flight_mode:
                 log.info("flight mode %s -> %s", self.state.flight_mode, mode.name)
             self.state.flight_mode = mode.name
+            self.authority.observe(mode.name)
 
     async def _landed_loop(self) -> None:
         async for ls in self.telemetry.subscribe_landed_state():
@@ -479,14 +535,26 @@ class VehicleLink(AsyncResource):
             log.info("re-adding %s failed: %s", url, exc)
 
     # ------------------------------------------------------------------ hot path (sync)
+    def _time_boot_ms(self) -> int:
+        return int((time.monotonic() - self._t0_s) * 1000.0) & 0xFFFFFFFF
+
     def send_attitude(
         self, *, roll_deg: float, pitch_deg: float, yaw_deg: float, thrust: float
     ) -> bool:
-        """Queue a SET_ATTITUDE_TARGET (non-blocking); False if the link is down."""
+        """Send one SET_ATTITUDE_TARGET (non-blocking, never re-sent); False if the link is
+        down."""
         if not self.link_up:
             self.setpoints_skipped += 1
             return False
-        self._offboard_sync.set_attitude(Attitude(roll_deg, pitch_deg, yaw_deg, thrust))
+        w, x, y, z = euler_to_quaternion(roll_deg * _DEG, pitch_deg * _DEG, yaw_deg * _DEG)
+        msg = self._sp_att
+        msg.fields_json = (
+            f'{{"time_boot_ms":{self._time_boot_ms()},"target_system":{self._sysid},'
+            f'"target_component":1,"type_mask":{_ATT_TYPE_MASK},"q":[{w!r},{x!r},{y!r},{z!r}],'
+            f'"body_roll_rate":0,"body_pitch_rate":0,"body_yaw_rate":0,'
+            f'"thrust":{float(thrust)!r},"thrust_body":[0,0,0]}}'
+        )
+        self._direct_sync.send_message(msg)
         if self._send_trace is not None:
             self._trace_send()
         self.setpoints_sent += 1
@@ -495,11 +563,20 @@ class VehicleLink(AsyncResource):
     def send_position_ned(
         self, *, north_m: float, east_m: float, down_m: float, yaw_deg: float
     ) -> bool:
-        """Queue a SET_POSITION_TARGET_LOCAL_NED (non-blocking); False if the link is down."""
+        """Send one SET_POSITION_TARGET_LOCAL_NED (position and yaw; non-blocking, never
+        re-sent); False if the link is down."""
         if not self.link_up:
             self.setpoints_skipped += 1
             return False
-        self._offboard_sync.set_position_ned(PositionNedYaw(north_m, east_m, down_m, yaw_deg))
+        msg = self._sp_pos
+        msg.fields_json = (
+            f'{{"time_boot_ms":{self._time_boot_ms()},"target_system":{self._sysid},'
+            f'"target_component":1,"coordinate_frame":{_MAV_FRAME_LOCAL_NED},'
+            f'"type_mask":{_POS_TYPE_MASK},"x":{float(north_m)!r},"y":{float(east_m)!r},'
+            f'"z":{float(down_m)!r},"vx":0,"vy":0,"vz":0,"afx":0,"afy":0,"afz":0,'
+            f'"yaw":{yaw_deg * _DEG!r},"yaw_rate":0}}'
+        )
+        self._direct_sync.send_message(msg)
         if self._send_trace is not None:
             self._trace_send()
         self.setpoints_sent += 1
@@ -528,7 +605,9 @@ class VehicleLink(AsyncResource):
             return
         n, e, d, roll, pitch, yaw = pose_to_ned(pose)
         est = VisionPositionEstimate(
-            self.vision_time_us(pose), PositionBody(n, e, d), AngleBody(roll, pitch, yaw),
+            self.vision_time_us(pose),
+            PositionBody(n, e, d),
+            AngleBody(roll, pitch, yaw),
             self._cov,
         )
         try:
@@ -541,26 +620,63 @@ class VehicleLink(AsyncResource):
     async def arm(self) -> None:
         await self.action.arm()
 
+    async def _mode_command(self, mode: str, send: Callable[[], Any]) -> None:
+        """Announce ``mode`` to :attr:`authority`, then send it (``send()`` awaits the ack);
+        a failure gives the authority back what it had and is re-raised."""
+        previous = self.authority.commanded
+        self.authority.command(mode)
+        try:
+            await send()
+        except BaseException:
+            self.authority.refused(previous)
+            raise
+
     async def takeoff(self, alt_m: float) -> None:
         await self.action.set_takeoff_altitude(float(alt_m))
-        await self.action.takeoff()
+        await self._mode_command("TAKEOFF", self.action.takeoff)
 
     async def start_offboard(self) -> None:
-        """Enter offboard (GUIDED on ArduPilot); a setpoint must already be streaming."""
-        await self.offboard.start()
+        """Enter offboard (GUIDED on ArduPilot) with a raw DO_SET_MODE; setpoints must already
+        be streaming. Raises :class:`ModeCommandError` if the autopilot refuses it."""
+        main, sub = OFFBOARD_CUSTOM_MODE.get(self.autopilot, OFFBOARD_CUSTOM_MODE["px4"])
+        fields: dict[str, Any] = {
+            "target_system": self._sysid,
+            "target_component": 1,
+            "command": MAV_CMD_DO_SET_MODE,
+            "confirmation": 0,
+            "param1": float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+            "param2": main,
+            "param3": sub,
+            "param4": 0.0,
+            "param5": 0.0,
+            "param6": 0.0,
+            "param7": 0.0,
+        }
+        command = MavlinkMessage(
+            message_name="COMMAND_LONG",
+            system_id=0,
+            component_id=0,
+            target_system_id=self._sysid,
+            target_component_id=1,
+            fields_json=json.dumps(fields),
+        )
 
-    async def stop_offboard_hold(self) -> None:
-        """Hand control back to the autopilot: offboard stop, then hold (loiter)."""
-        try:
-            await self.offboard.stop()
-        finally:
-            try:
-                await self.action.hold()
-            except Exception as exc:
-                log.warning("hold after offboard stop failed: %s", exc)
+        async def send() -> None:
+            async with asyncio.timeout(5.0):
+                ack = await self.direct.send_command(command)
+            result = json.loads(ack.fields_json).get("result") if ack.fields_json else None
+            if result != MAV_RESULT_ACCEPTED:
+                raise ModeCommandError(f"offboard refused by the autopilot (result {result})")
+
+        await self._mode_command("OFFBOARD", send)
+
+    async def hold(self) -> None:
+        """Hand control to the autopilot's position hold (PX4 Hold, ArduPilot Loiter). Only
+        for a handback of a mode the daemon commanded: the caller checks :attr:`authority`."""
+        await self._mode_command("HOLD", self.action.hold)
 
     async def land(self) -> None:
-        await self.action.land()
+        await self._mode_command("LAND", self.action.land)
 
     def _release_fields(self) -> dict[str, Any]:
         rc = self._cfg.payload.release

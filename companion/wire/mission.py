@@ -1,9 +1,9 @@
 """Mission API wire format, version 1: JSON requests and replies over zenoh queries.
 
 Each command is a zenoh queryable ``companion/<vehicle>/<cmd>``, ``cmd`` one of ``takeoff``,
-``drop``, ``land``, ``status`` (and ``goto`` when the daemon offers it). The query payload is
-one UTF-8 JSON object of at most :data:`MAX_REQUEST_BYTES` bytes; the reply payload is one
-JSON object. Requests::
+``drop``, ``land``, ``status`` (and ``goto`` and ``abort`` when the daemon offers them). The
+query payload is one UTF-8 JSON object of at most :data:`MAX_REQUEST_BYTES` bytes; the reply
+payload is one JSON object. Requests::
 
     {"v": 1, "cmd": "takeoff", "vehicle": "drone1", "alt_m": 1.5, "request_id": "…",
      "auth": {"ts": 1767225600.1, "nonce": "…", "mac": "…"}}
@@ -11,6 +11,7 @@ JSON object. Requests::
      "method": null, "request_id": "…", "auth": {…}}
     {"v": 1, "cmd": "goto", "x_m": 1.0, "y_m": 0.5, "alt_m": null, "request_id": "…"}
     {"v": 1, "cmd": "land", "request_id": "…"}
+    {"v": 1, "cmd": "abort", "request_id": "…"}
     {"v": 1, "cmd": "status", "request_id": "…"}
 
 ``v`` (required) is the protocol version; ``vehicle`` (optional, sent by the mission client)
@@ -26,7 +27,8 @@ learning-filter design (``paper``, ``weighted``, ``lifted``; ``null``: the daemo
 
 Every reply has ``{"v": 1, "cmd": …, "accepted": bool, "completed": bool, "code": str,
 "error": str | null, "request_id": …}``. A reply is sent when the command has finished
-(takeoff: hovering at the altitude; drop: the 7.7 s window recorded; land: landed), so
+(takeoff: hovering at the altitude; drop: the 7.7 s window recorded; land: landed; abort:
+control handed back), so
 ``accepted and completed`` means success; ``code`` is ``"ok"`` then and one of
 :class:`ReplyCode` otherwise. A refusal moves nothing. The drop reply (:class:`DropReport`)
 adds ``mass_kg, dob, method, l2_m, max_dev_m, ss_err_m, log`` (metres, kilograms, the flight
@@ -60,6 +62,7 @@ __all__ = [
     "MAX_REQUEST_BYTES",
     "REPLY_MODELS",
     "REQUEST_MODELS",
+    "AbortRequest",
     "ActuationMode",
     "DobSetting",
     "DropReport",
@@ -192,13 +195,22 @@ class LandRequest(_Request):
     cmd: Literal["land"]
 
 
+class AbortRequest(_Request):
+    """Hand control back now: preempt any running command, stop commanding, and switch the
+    autopilot to hold if (and only if) its mode is one the daemon commanded."""
+
+    cmd: Literal["abort"]
+
+
 class StatusRequest(_Request):
     """Report the vehicle and daemon state; moves nothing."""
 
     cmd: Literal["status"]
 
 
-Request = TakeoffRequest | DropRequest | GotoRequest | LandRequest | StatusRequest
+Request = (
+    TakeoffRequest | DropRequest | GotoRequest | LandRequest | AbortRequest | StatusRequest
+)
 
 #: cmd -> request model.
 REQUEST_MODELS: dict[str, type[_Request]] = {
@@ -206,6 +218,7 @@ REQUEST_MODELS: dict[str, type[_Request]] = {
     "drop": DropRequest,
     "goto": GotoRequest,
     "land": LandRequest,
+    "abort": AbortRequest,
     "status": StatusRequest,
 }
 #: The commands every daemon serves (``goto`` is optional).
@@ -276,6 +289,7 @@ REPLY_MODELS: dict[str, type[Reply]] = {
     "drop": DropReport,
     "goto": Reply,
     "land": Reply,
+    "abort": Reply,
     "status": StatusReply,
 }
 
