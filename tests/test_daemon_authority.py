@@ -45,6 +45,9 @@ class Gcs:
 
     def set_mode(self, main: int, sub: int) -> int:
         """DO_SET_MODE(custom main, sub); the ack's MAV_RESULT."""
+        # Drain what queued up since the last call: a full socket buffer would drop the ack.
+        while self.m.recv_match(blocking=False) is not None:
+            pass
         self.m.mav.command_long_send(
             1, 1, MAV_CMD_DO_SET_MODE, 0, 1.0, float(main), float(sub), 0, 0, 0, 0
         )
@@ -105,7 +108,8 @@ def _takeoff(d: DaemonHandle) -> None:
     rc, r = d.mission("takeoff", "1.0", timeout_s=90)
     assert rc == 0, r
     st = d.status()
-    assert st["controlling"] and st["flight_mode"] == "OFFBOARD", st
+    assert st["controlling"], st
+    assert st["flight_mode"] == "OFFBOARD", st
 
 
 @pytest.fixture(scope="module")
@@ -122,12 +126,15 @@ def hover_flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Dae
 
 
 def _ensure_hovering(d: DaemonHandle) -> None:
+    """Hovering under the daemon's control: from the ground (after the autopilot's
+    auto-disarm, so that it cannot disarm during the next take-off)."""
     st = d.status()
     if st["controlling"] and st["flight_mode"] == "OFFBOARD":
         return
     if st["landed_state"] != "ON_GROUND":
         rc, r = d.mission("land", timeout_s=60)
         assert rc == 0, r
+    assert _wait(lambda: not d.status()["armed"], 15.0, poll_s=0.2), "not disarmed"
     _takeoff(d)
 
 
@@ -148,7 +155,8 @@ def test_rc_mode_change_during_hover_ends_control(hover_flight: tuple[DaemonHand
     assert _sitl_mode(d) == "position"
     assert _api_mode_commands(d, t_wall) == []
     rc, r = d.mission("takeoff", "1.0", timeout_s=30)
-    assert rc == 1 and r["code"] == "not_offboard", r
+    assert rc == 1, r
+    assert r["code"] == "not_offboard", r
     time.sleep(0.5)
     assert _sitl_mode(d) == "position"
     assert _api_mode_commands(d, t_wall) == []
@@ -169,7 +177,9 @@ def test_land_during_goto_is_accepted_at_once(hover_flight: tuple[DaemonHandle, 
     t_land = time.monotonic()
     land = Background(d, "land")
     rc, r = goto.join(10.0)
-    assert rc == 1 and r["code"] == "aborted" and "preempted by land" in r["error"], r
+    assert rc == 1, r
+    assert r["code"] == "aborted", r
+    assert "preempted by land" in r["error"], r
     assert goto.t_reply_s - t_land < 1.5, goto.t_reply_s - t_land
     rc, r = land.join(60.0)
     assert rc == 0, r
@@ -188,9 +198,12 @@ def test_abort_during_goto_hands_back_to_hold(hover_flight: tuple[DaemonHandle, 
     t0 = time.monotonic()
     rc, r = d.mission("abort", timeout_s=10)
     dt_abort_s = time.monotonic() - t0
-    assert rc == 0 and r["hold_commanded"] is True and r["preempted"] == "goto", r
+    assert rc == 0, r
+    assert r["hold_commanded"] is True, r
+    assert r["preempted"] == "goto", r
     rc, r = goto.join(5.0)
-    assert rc == 1 and r["code"] == "aborted", r
+    assert rc == 1, r
+    assert r["code"] == "aborted", r
     assert dt_abort_s < 3.0, dt_abort_s
     assert not d.status()["controlling"]
     assert _wait(lambda: _sitl_mode(d) == "hold", 2.0)
@@ -270,11 +283,13 @@ def test_autopilot_land_during_drop_wins(drop_flight: tuple[DaemonHandle, Gcs]) 
     t0 = time.monotonic()
     assert gcs.set_mode(*AUTO_LAND) == 0
     rc, r = drop.join(5.0)
-    assert rc == 1 and r["code"] == "aborted", r
+    assert rc == 1, r
+    assert r["code"] == "aborted", r
     assert drop.t_reply_s - t0 < 1.5, drop.t_reply_s - t0
     st = d.status()
     assert not st["controlling"], st
-    assert st["failsafe"] == "offboard_lost" and st["mode_overridden_by"] == "LAND", st
+    assert st["failsafe"] == "offboard_lost", st
+    assert st["mode_overridden_by"] == "LAND", st
     assert _wait(lambda: d.sitl_state()["landed_state"] == 1, 15.0)
     assert _api_mode_commands(d, t_wall) == []
 
@@ -287,7 +302,9 @@ def test_land_during_drop_is_accepted_at_once(drop_flight: tuple[DaemonHandle, G
     t0 = time.monotonic()
     land = Background(d, "land")
     rc, r = drop.join(5.0)
-    assert rc == 1 and r["code"] == "aborted" and "preempted by land" in r["error"], r
+    assert rc == 1, r
+    assert r["code"] == "aborted", r
+    assert "preempted by land" in r["error"], r
     assert drop.t_reply_s - t0 < 1.5, drop.t_reply_s - t0
     rc, r = land.join(60.0)
     assert rc == 0, r

@@ -48,11 +48,21 @@ class CommandSlot:
         self._released.set()
 
     @asynccontextmanager
-    async def hold(self, command: str, *, cancellable: bool = True) -> AsyncIterator[None]:
+    async def hold(
+        self, command: str, *, cancellable: bool = True, wait_s: float = 0.0
+    ) -> AsyncIterator[None]:
         """Hold the slot for ``command`` until the block ends (check :attr:`busy` first).
 
         ``cancellable``: a preemption cancels this task; the block then raises
-        :class:`PreemptedError` out of this context manager."""
+        :class:`PreemptedError` out of this context manager. ``wait_s``: how long to wait
+        for a preempted holder to finish (a drop winding down) before giving up with
+        :class:`RuntimeError`."""
+        if self.busy is not None and self.preempted.is_set() and wait_s > 0.0:
+            try:
+                async with asyncio.timeout(wait_s):
+                    await self._released.wait()
+            except TimeoutError:
+                pass
         if self.busy is not None:
             raise RuntimeError(f"{self.busy} in progress")
         task = asyncio.current_task()

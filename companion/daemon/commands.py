@@ -60,6 +60,8 @@ __all__ = ["MissionCommands"]
 
 log = logging.getLogger(__name__)
 
+#: How long ``land`` waits for a preempted drop to finish (its release ack) before it reports.
+_PREEMPTED_WAIT_S = 10.0
 _OK: dict[str, Any] = {"accepted": True, "completed": True, "code": ReplyCode.OK, "error": None}
 
 
@@ -255,29 +257,28 @@ class MissionCommands:
         return dict(_OK)
 
     async def land(self, req: LandRequest) -> dict[str, Any]:
-        """Never refused: preempts any running command, stops commanding, tells the
-        autopilot to land and replies once it reports the vehicle on the ground."""
+        """Never refused: preempts any running command, stops commanding and tells the
+        autopilot to land at once; replies once it reports the vehicle on the ground."""
         preempted = await self.slot.preempt("land")
         self.sequencer.disengage()
         self.failsafe.clear()
         try:
-            async with self.slot.hold("land"):
-                try:
-                    await self.link.land()
-                    self.recorder.event(
-                        time.monotonic(), "mode", action="land", preempted=preempted
-                    )
-                    async with asyncio.timeout(self.config.hover.takeoff_timeout_s):
-                        await wait_until(lambda: self.link.state.landed_state == "ON_GROUND")
-                except (TimeoutError, asyncio.CancelledError):
-                    raise
-                except Exception as exc:
-                    log.exception("land failed")
-                    return aborted(f"land failed: {exc}")
+            await self.link.land()
+        except Exception as exc:
+            log.exception("land failed")
+            return aborted(f"land failed: {exc}")
+        self.recorder.event(time.monotonic(), "mode", action="land", preempted=preempted)
+        try:
+            # A preempted drop still finishes its release ack: wait for the slot meanwhile.
+            async with self.slot.hold("land", wait_s=_PREEMPTED_WAIT_S):
+                async with asyncio.timeout(self.config.hover.takeoff_timeout_s):
+                    await wait_until(lambda: self.link.state.landed_state == "ON_GROUND")
         except PreemptedError as exc:
             return aborted(str(exc))
         except TimeoutError:
             return aborted("not on the ground in time")
+        except RuntimeError as exc:  # the preempted command did not end in time
+            return aborted(f"landing, but {exc}")
         return dict(_OK)
 
     async def abort(self, req: AbortRequest) -> dict[str, Any]:

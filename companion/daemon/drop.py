@@ -308,7 +308,9 @@ class DropSequence:
                     if self.failsafe.reason is not None or self.slot.preempted.is_set():
                         break
                     self.control.window_done.clear()
-                    await _first_set(self.control.window_done, self.slot.preempted)
+                    await _first_set(
+                        self.control.window_done, self.slot.preempted, self.failsafe.triggered
+                    )
         except TimeoutError:
             pass
         report: dict[str, Any] = {

@@ -61,16 +61,20 @@ class Failsafe:
         self.recorder = recorder
         #: The active failsafe (``stale_mocap``, ``offboard_lost``, ``link_lost``) or None.
         self.reason: str | None = None
+        #: Set while a failsafe is active (for waiters: a drop's window ends early).
+        self.triggered = asyncio.Event()
         self._wakeup = asyncio.Event()
 
     def clear(self) -> None:
         self.reason = None
+        self.triggered.clear()
 
     def trigger(self, reason: str) -> None:
         """Stop commanding now. For ``stale_mocap`` the daemon hands its offboard mode back
         (in :meth:`run`); for anything else the autopilot already has the vehicle and nothing
         is commanded."""
         self.reason = reason
+        self.triggered.set()
         self.sequencer.disengage()
         age = self.mocap.age_s()
         fs = self.config.failsafe
@@ -130,6 +134,7 @@ class Failsafe:
                 was = self.sequencer.controlling
                 self.sequencer.disengage()
                 self.reason = "link_lost"
+                self.triggered.set()
                 self.recorder.event(
                     t, "failsafe", reason="link_lost", was_controlling=was, action="none"
                 )
