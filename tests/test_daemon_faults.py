@@ -4,8 +4,11 @@ JSONL, ``sitl/<subject>/state``) and from the daemon's MCAP log.
 
 One PX4 thrust-mode flight serves the whole module, in file order: short mocap dropout,
 malformed-pose flood, 20 % packet loss (all survivable in offboard), then the faults that end
-in the autopilot holding (1 s dropout, 3 s link cut, watchdog stall), each followed by a new
-``takeoff`` (which re-enters offboard from the air), and SIGTERM last. The daemon runs with
+in the autopilot holding (1 s dropout, 3 s link cut, watchdog stall), and SIGTERM last. After
+the 1 s dropout the daemon itself handed back to hold, so a ``takeoff`` re-enters offboard from
+the air; after the link cut and the stall the autopilot's own failsafe chose the hold, so a
+``takeoff`` in the air is refused and the vehicle lands and takes off again. What the daemon
+commanded is read from the SITL's ``command`` events of the API link. The daemon runs with
 ``NOTIFY_SOCKET`` on a test AF_UNIX socket and ``WATCHDOG_USEC`` set, and with
 ``debug.allow_stall``.
 """
@@ -99,6 +102,31 @@ def _mode_events(d: DaemonHandle, since_wall_s: float = 0.0) -> list[str]:
     ]
 
 
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_NAV_TAKEOFF = 22
+MAV_CMD_DO_SET_MODE = 176
+
+
+def _api_mode_commands(d: DaemonHandle, since_wall_s: float) -> list[dict[str, Any]]:
+    """Mode commands the daemon (the SITL's API link) sent since ``since_wall_s``."""
+    return [
+        e
+        for e in d.sitl.read_events()
+        if e.get("kind") == "command"
+        and e.get("link") == "api"
+        and e.get("command") in (MAV_CMD_NAV_LAND, MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_SET_MODE)
+        and e["wall_t_s"] >= since_wall_s
+    ]
+
+
+def _land_and_take_off(d: DaemonHandle) -> None:
+    """From a mode the daemon did not command: land, wait for the auto-disarm, take off."""
+    rc, r = d.mission("land", timeout_s=60)
+    assert rc == 0, r
+    assert _wait(lambda: not d.status()["armed"], 15.0, poll_s=0.2), "not disarmed"
+    _takeoff(d)
+
+
 def _takeoff(d: DaemonHandle) -> None:
     rc, r = d.mission("takeoff", "1.0", timeout_s=90)
     assert rc == 0, r
@@ -112,8 +140,12 @@ def _hovering_in_offboard(d: DaemonHandle) -> DaemonHandle:
     """The state each test starts from; a test that failed half-way leaves the next one
     a fresh take-off rather than its own failure."""
     st = d.status()
-    if not (st["controlling"] and st["flight_mode"] == "OFFBOARD"):
+    if st["controlling"] and st["flight_mode"] == "OFFBOARD":
+        return d
+    if st["mode_owned"] or st["landed_state"] == "ON_GROUND":
         _takeoff(d)
+    else:
+        _land_and_take_off(d)
     return d
 
 
@@ -184,19 +216,25 @@ def test_faults_mavlink_packet_loss_20pct(flight: FaultFlight) -> None:
     for _ in range(10):
         time.sleep(0.5)
         errors.append(_alt_error_m(d))
-    time.sleep(0.5)
-    assert not [
+    # MAVSDK declares the link lost 3 s after the last heartbeat: a loss late in the window
+    # shows up only after it, so judge the outcome after that.
+    time.sleep(3.5)
+    offboard_loss = [
         e
         for e in d.sitl.read_events()
         if e.get("kind") == "offboard_loss_failsafe" and e["wall_t_s"] >= t_wall
     ]
     st = d.status()
     if st["reconnects"] > before["reconnects"] or not st["link_up"]:
+        # The daemon stopped sending at the link loss, so the autopilot's own failsafe may
+        # have fired since: that hold is the autopilot's, not the daemon's.
         assert not st["controlling"], st
         assert "offboard" not in _mode_events(d, t_wall), "offboard resumed"
         assert _wait(lambda: d.status()["link_up"], 4.0)
-        _takeoff(d)
+        assert _api_mode_commands(d, t_wall) == [], "a mode command after the link loss"
+        _hovering_in_offboard(d)
         return
+    assert not offboard_loss, offboard_loss
     assert "hold" not in _mode_events(d, t_wall)
     assert st["controlling"], st
     assert st["failsafe"] is None, st
@@ -217,14 +255,21 @@ def test_faults_long_mocap_dropout_failsafe(flight: FaultFlight) -> None:
     assert st["failsafe"] == "stale_mocap", st
     assert not st["controlling"], st
     assert "hold" in _mode_events(d, t_wall)
+    # The daemon gave up here, so it handed its offboard mode back itself: DO_SET_MODE hold.
+    sent = [e["params"][1:3] for e in _api_mode_commands(d, t_wall)]
+    assert sent == [[4.0, 3.0]], sent
+    assert st["mode_owned"], st
     time.sleep(1.0)  # mocap is back: the daemon must not resume on its own
     assert d.sitl_state()["flight_mode"] == "hold"
-    _takeoff(d)  # re-enter offboard from the air for the next test
+    assert not d.status()["controlling"]
+    _takeoff(d)  # the hold is the daemon's: re-enter offboard from the air
 
 
 def test_faults_link_cut_3s(flight: FaultFlight) -> None:
-    """A 3 s MAVLink cut: the autopilot's offboard-loss failsafe holds the vehicle; the
-    daemon stops commanding and does not resume offboard after the link is back."""
+    """A 3 s MAVLink cut: the daemon stops commanding (``link_lost``); the autopilot's own
+    offboard-loss failsafe holds the vehicle; when the link is back the daemon sends no mode
+    command, does not resume offboard, and a ``takeoff`` in the air does not take control back
+    (the hold is the autopilot's choice)."""
     d = _hovering_in_offboard(flight.d)
     t_wall = time.time()
     d.fault({"fault": "link_cut", "duration_s": 3.0})
@@ -235,22 +280,34 @@ def test_faults_link_cut_3s(flight: FaultFlight) -> None:
         ),
         4.0,
     )
-    time.sleep(4.0)  # link back for ~2 s
+    # MAVSDK declares the link lost 3 s after the last heartbeat, then it comes back.
+    assert _wait(lambda: not d.status()["link_up"], 5.0), "link loss not noticed"
+    assert _wait(lambda: d.status()["link_up"], 12.0), "link not back"
+    time.sleep(2.0)  # link back for 2 s
     st = d.status()
     assert not st["controlling"], st
-    assert st["failsafe"] in ("offboard_lost", "link_lost", None), st
-    assert st["link_up"], st
+    assert st["failsafe"] == "link_lost", st
+    assert st["mode_owned"] is False, st
+    assert st["mode_overridden_by"] == "HOLD", st
     assert d.sitl_state()["flight_mode"] == "hold"
     assert "offboard" not in _mode_events(d, t_wall + 0.5), "offboard resumed"
-    _takeoff(d)
+    assert _api_mode_commands(d, t_wall) == [], "the daemon commanded a mode"
+    rc, r = d.mission("takeoff", "1.0", timeout_s=30)
+    assert rc == 1, r
+    assert r["code"] == "not_offboard", r
+    assert d.sitl_state()["flight_mode"] == "hold"
+    assert _api_mode_commands(d, t_wall) == [], "takeoff in the air took control back"
+    _land_and_take_off(d)
 
 
 def test_faults_watchdog_stall(flight: FaultFlight) -> None:
-    """A 1.5 s control-loop stall (debug hook): WATCHDOG=1 pings stop while stalled and
-    resume after (under systemd, WatchdogSec would restart the daemon). Meanwhile MAVSDK
-    keeps re-sending the last setpoint at 20 Hz, so the autopilot stays in offboard (its
-    offboard-loss timer is fed); the vehicle stays airborne and the loop takes over again."""
+    """A 1.5 s hung event loop (debug hook, blocking): WATCHDOG=1 pings stop while stalled
+    and resume after (under systemd, WatchdogSec would restart the daemon). No setpoint
+    reaches the autopilot meanwhile (nothing re-sends them), so its offboard-loss failsafe
+    (COM_OF_LOSS_T 1 s) fires during the stall and holds; after it the daemon has stopped
+    commanding (``offboard_lost``) and sends no mode command."""
     d = _hovering_in_offboard(flight.d)
+    t_wall = time.time()
     r = d.query("debug_stall", {"duration_s": 1.5})
     assert r["accepted"], r
     t0 = time.monotonic()
@@ -261,16 +318,20 @@ def test_faults_watchdog_stall(flight: FaultFlight) -> None:
     assert not during, (during, t0)
     assert after, "pings did not resume"
     assert [t for t in pings if t < t0], "no pings before the stall"
+    fired = [
+        e["wall_t_s"] - t_wall
+        for e in d.sitl.read_events()
+        if e.get("kind") == "offboard_loss_failsafe" and e["wall_t_s"] >= t_wall
+    ]
+    assert fired, "the autopilot's offboard-loss failsafe did not fire"
+    assert fired[0] < 1.5, fired  # COM_OF_LOSS_T 1 s after the last setpoint, in the stall
     state = d.sitl_state()
+    assert state["flight_mode"] == "hold"
     assert -state["position_ned_m"][2] > 0.5, state["position_ned_m"]
     st = d.status()
-    assert st["watchdog"]["pings_withheld"] >= 1, st["watchdog"]
-    if not st["controlling"]:  # the autopilot left offboard: the daemon noticed
-        assert st["failsafe"] == "offboard_lost", st
-        _takeoff(d)
-    else:
-        assert st["flight_mode"] == "OFFBOARD"
-        assert _wait(lambda: _alt_error_m(d) < 0.08, 5.0)
+    assert not st["controlling"], st
+    assert st["failsafe"] == "offboard_lost", st
+    assert _api_mode_commands(d, t_wall) == [], "the daemon commanded a mode"
 
 
 def test_faults_sigterm_mid_hover(flight: FaultFlight) -> None:
