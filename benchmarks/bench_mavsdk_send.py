@@ -1,13 +1,16 @@
-"""Cost of the daemon's two MAVSDK sends per pose, called directly on the event loop.
+"""Cost of the daemon's MAVSDK sends per pose, called directly on the event loop.
 
 Run: ``.venv/bin/python benchmarks/bench_mavsdk_send.py [--n 500] [--period-s 0.01]``.
 
 Connects MAVSDK (component COMPANION_COMPUTER, ``udpin``) to the pymavlink stand-in autopilot
 of ``companion bench`` and times, ``--n`` times with ``--period-s`` of asyncio sleep between
 (0.01 s: the 100 Hz hot path; 0: a tight loop with warm caches), the synchronous ctypes calls
-``Offboard.set_attitude`` and ``Mocap.set_vision_position_estimate`` that
-:class:`companion.daemon.vehicle_link.VehicleLink` uses. Prints one JSON line: median, p90
-and max per call in microseconds.
+``Mocap.set_vision_position_estimate`` and
+:meth:`companion.daemon.vehicle_link.VehicleLink.send_attitude` (the quaternion, the JSON
+fields and ``MavlinkDirect.send_message`` of a raw SET_ATTITUDE_TARGET: what the daemon sends),
+next to ``Offboard.set_attitude`` (the offboard plugin, which the daemon no longer uses: it
+re-sends on its own thread). Prints one JSON line: median, p90 and max per call in
+microseconds.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from typing import Any
 
 import numpy as np
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.mocap import (
     AngleBody,
     Covariance,
@@ -32,6 +36,8 @@ from mavsdk.asyncio.plugins.mocap import (
 from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
 
 from companion.bench.hot_path import _free_port, _StandIn
+from companion.config import load_config
+from companion.daemon.vehicle_link import VehicleLink
 
 
 def _stats_us(samples_s: list[float]) -> dict[str, float]:
@@ -55,20 +61,30 @@ async def measure(n: int, period_s: float) -> dict[str, Any]:
         if system is None:
             raise RuntimeError("no stand-in autopilot")
         offboard, mocap = OffboardAsync(system), MocapAsync(system)  # kept alive: own plugins
+        direct = MavlinkDirectAsync(system)
         off, moc = offboard._plugin, mocap._plugin
+        link = VehicleLink(config=load_config(None))  # only its send path, on this system
+        link._direct_sync, link.link_up = direct._plugin, True
+        link._sysid = int(await system.get_system_id())
         cov = Covariance([math.nan])
-        t_att: list[float] = []
+        t_raw: list[float] = []
         t_vis: list[float] = []
         for i in range(n):
             t0 = time.perf_counter()
-            off.set_attitude(Attitude(0.0, 0.0, 0.0, 0.5 + 1e-5 * i))
+            link.send_attitude(roll_deg=1.0, pitch_deg=-2.0, yaw_deg=30.0, thrust=0.5 + 1e-5 * i)
             t1 = time.perf_counter()
             moc.set_vision_position_estimate(
                 VisionPositionEstimate(i, PositionBody(0.0, 0.0, -1.0), AngleBody(0, 0, 0), cov)
             )
             t2 = time.perf_counter()
-            t_att.append(t1 - t0)
+            t_raw.append(t1 - t0)
             t_vis.append(t2 - t1)
+            await asyncio.sleep(period_s)
+        t_att: list[float] = []
+        for i in range(n):  # the offboard plugin afterwards: its re-sending starts here
+            t0 = time.perf_counter()
+            off.set_attitude(Attitude(0.0, 0.0, 0.0, 0.5 + 1e-5 * i))
+            t_att.append(time.perf_counter() - t0)
             await asyncio.sleep(period_s)
     finally:
         standin.stop.set()
@@ -77,7 +93,8 @@ async def measure(n: int, period_s: float) -> dict[str, Any]:
     return {
         "n": n,
         "period_s": period_s,
-        "set_attitude_us": _stats_us(t_att),
+        "raw_set_attitude_target_us": _stats_us(t_raw),
+        "offboard_set_attitude_us": _stats_us(t_att),
         "set_vision_position_estimate_us": _stats_us(t_vis),
     }
 

@@ -59,6 +59,11 @@ def _build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("takeoff", parents=[common], help="take off and hover")
     p.add_argument("alt_m", type=_number_or_string, metavar="ALT_M", help="altitude, m")
+    p.add_argument(
+        "--take-control",
+        action="store_true",
+        help="in the air: also take control from a HOLD the daemon did not command",
+    )
     p = sub.add_parser("drop", parents=[common], help="release the payload")
     p.add_argument("mass_kg", type=_number_or_string, metavar="MASS_KG", help="mass, kg")
     p.add_argument(
@@ -91,7 +96,7 @@ _DEFAULT_TIMEOUT_S = {
 
 def _args_of(ns: argparse.Namespace) -> dict[str, Any]:
     if ns.cmd == "takeoff":
-        return {"alt_m": ns.alt_m}
+        return {"alt_m": ns.alt_m, "take_control": True} if ns.take_control else {"alt_m": ns.alt_m}
     if ns.cmd == "drop":
         return {"mass_kg": ns.mass_kg, "dob": ns.dob, "method": ns.method}
     if ns.cmd == "goto":

@@ -211,14 +211,19 @@ async def _typed(cmd: str, model: type[_R], args: dict[str, Any], common: dict[s
 async def takeoff(
     alt_m: float,
     *,
+    take_control: bool = False,
     vehicle: str = DEFAULT_VEHICLE,
     connect: str = DEFAULT_CONNECT,
     timeout_s: float = 60.0,
     token: bytes | None = None,
 ) -> Reply:
-    """Take off and hover at ``alt_m`` metres; returns once hovering (or refused)."""
+    """Take off and hover at ``alt_m`` metres; returns once hovering (or refused).
+    ``take_control``: in the air, also from a HOLD the daemon did not command."""
     common = {"vehicle": vehicle, "connect": connect, "timeout_s": timeout_s, "token": token}
-    return await _typed("takeoff", Reply, {"alt_m": alt_m}, common)
+    args: dict[str, Any] = {"alt_m": alt_m}
+    if take_control:
+        args["take_control"] = True
+    return await _typed("takeoff", Reply, args, common)
 
 
 async def goto(

@@ -157,6 +157,9 @@ def test_rc_mode_change_during_hover_ends_control(hover_flight: tuple[DaemonHand
     rc, r = d.mission("takeoff", "1.0", timeout_s=30)
     assert rc == 1, r
     assert r["code"] == "not_offboard", r
+    rc, r = d.mission("takeoff", "1.0", "--take-control", timeout_s=30)  # never from POSCTL
+    assert rc == 1, r
+    assert r["code"] == "not_offboard", r
     time.sleep(0.5)
     assert _sitl_mode(d) == "position"
     assert _api_mode_commands(d, t_wall) == []

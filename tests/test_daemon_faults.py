@@ -7,7 +7,8 @@ malformed-pose flood, 20 % packet loss (all survivable in offboard), then the fa
 in the autopilot holding (1 s dropout, 3 s link cut, watchdog stall), and SIGTERM last. After
 the 1 s dropout the daemon itself handed back to hold, so a ``takeoff`` re-enters offboard from
 the air; after the link cut and the stall the autopilot's own failsafe chose the hold, so a
-``takeoff`` in the air is refused and the vehicle lands and takes off again. What the daemon
+``takeoff`` in the air is refused (``--take-control`` takes it explicitly after the link cut;
+after the stall the vehicle lands and takes off again). What the daemon
 commanded is read from the SITL's ``command`` events of the API link. The daemon runs with
 ``NOTIFY_SOCKET`` on a test AF_UNIX socket and ``WATCHDOG_USEC`` set, and with
 ``debug.allow_stall``.
@@ -297,7 +298,12 @@ def test_faults_link_cut_3s(flight: FaultFlight) -> None:
     assert r["code"] == "not_offboard", r
     assert d.sitl_state()["flight_mode"] == "hold"
     assert _api_mode_commands(d, t_wall) == [], "takeoff in the air took control back"
-    _land_and_take_off(d)
+    # The operator's explicit take_control does take it from the autopilot's HOLD.
+    rc, r = d.mission("takeoff", "1.0", "--take-control", timeout_s=60)
+    assert rc == 0, r
+    st = d.status()
+    assert st["controlling"], st
+    assert st["flight_mode"] == "OFFBOARD", st
 
 
 def test_faults_watchdog_stall(flight: FaultFlight) -> None:

@@ -7,7 +7,8 @@ endpoint (PX4 HEARTBEATs, already armed and in the air, ACKs every command, answ
 MPC_THR_HOVER, a 5 Hz LOCAL_POSITION_NED). Against that stand-in, in one run:
 
 1. **daemon**: ``companion run`` in its own process with a config pointing at the bench (MCAP
-   logging on); ``mission takeoff`` (which then only enters offboard); measured for
+   logging on); ``mission takeoff --take-control`` (the stand-in is already in HOLD in the
+   air, a mode the daemon did not command, so it only enters offboard); measured for
    ``--duration-s``; stopped with SIGTERM.
 2. **baseline**: :mod:`companion.bench.minimal_loop` (zenoh subscriber → one pymavlink
    SET_ATTITUDE_TARGET per pose, nothing else) on the same MAVLink port, measured for the same
@@ -384,8 +385,8 @@ def _daemon_phase(
         if "companion ready" not in daemon.stdout.readline():
             raise RuntimeError(f"daemon did not start; see {tmp / 'daemon-stderr.log'}")
         out = subprocess.run(
-            [sys.executable, "-m", "mission", "takeoff", "1.0", "--vehicle", "bench",
-             "--connect", mission_listen, "--json", "--timeout", "30"],
+            [sys.executable, "-m", "mission", "takeoff", "1.0", "--take-control",
+             "--vehicle", "bench", "--connect", mission_listen, "--json", "--timeout", "30"],
             capture_output=True, text=True, env=env, timeout=60,
         )  # fmt: skip
         if out.returncode != 0:

@@ -15,8 +15,11 @@ Authority (the autopilot and the pilot always win):
   handback, a take-off that ended in hold). After a mode the daemon did not command (a battery
   or geofence LAND/RTL, the offboard-loss failsafe after a lost link, an RC switch to
   POSCTL/ALTCTL, a ground station's HOLD) it is refused ``not_offboard``: re-entering offboard
-  from there would override the autopilot's or the pilot's decision. The operator's ways on
-  from there are ``land``, or the pilot flies and lands.
+  from there would override the autopilot's or the pilot's decision. The one exception is
+  explicit: ``take_control: true`` takes control from the autopilot's position hold
+  (``HOLD``) whoever chose it (a daemon restarted in flight; the hold after a lost link, once
+  the operator has checked the vehicle) — never from LAND, RTL or a pilot's mode. Otherwise
+  the ways on are ``land``, or the pilot flies and lands.
 """
 
 from __future__ import annotations
@@ -140,13 +143,16 @@ class MissionCommands:
         st = self.link.state
         on_ground = not st.armed or st.landed_state == "ON_GROUND"
         if not on_ground and not self._may_take_control():
-            auth = self.link.authority
-            return refuse(
-                ReplyCode.NOT_OFFBOARD,
-                f"in the air in {st.flight_mode}, a mode the daemon did not command"
-                + (f" (it yielded to {auth.overridden_by})" if auth.overridden_by else "")
-                + ": control is not taken back; land, or let the pilot fly",
-            )
+            if not (req.take_control and st.flight_mode == "HOLD"):
+                auth = self.link.authority
+                hint = " (take_control takes it from HOLD)" if st.flight_mode == "HOLD" else ""
+                return refuse(
+                    ReplyCode.NOT_OFFBOARD,
+                    f"in the air in {st.flight_mode}, a mode the daemon did not command"
+                    + (f" (it yielded to {auth.overridden_by})" if auth.overridden_by else "")
+                    + f": control is not taken back{hint}; land, or let the pilot fly",
+                )
+            self.recorder.event(time.monotonic(), "mode", action="take_control", flight_mode="HOLD")
         try:
             async with self.slot.hold("takeoff"):
                 return await self._takeoff(req, on_ground=on_ground)
@@ -175,11 +181,11 @@ class MissionCommands:
                     # The autopilot's climb has ended: at the altitude, no longer moving.
                     z_alt = self.z_ground_m + req.alt_m
                     await wait_until(lambda: self._near(z_alt, h.tolerance_m, h.max_speed_m_s))
-                if not self._may_take_control():  # the autopilot or pilot took over
-                    return aborted(
-                        f"flight mode {st.flight_mode} not commanded by the daemon: "
-                        "control not taken"
-                    )
+                    if not self._may_take_control():  # the autopilot or pilot took over
+                        return aborted(
+                            f"flight mode {st.flight_mode} not commanded by the daemon: "
+                            "control not taken"
+                        )
                 self.failsafe.clear()
                 await self.offboard.enter(self.z_ground_m + req.alt_m)
                 if h.settle_s > 0.0:

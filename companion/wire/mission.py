@@ -164,10 +164,16 @@ class _Request(BaseModel):
 
 
 class TakeoffRequest(_Request):
-    """Take off and hover at ``alt_m`` metres above the takeoff point (0 < alt_m ≤ 50)."""
+    """Take off and hover at ``alt_m`` metres above the takeoff point (0 < alt_m ≤ 50).
+
+    In the air the daemon takes control only from a mode it commanded itself; with
+    ``take_control`` it also takes it from the autopilot's position hold (``HOLD``) that
+    someone else chose (a daemon restarted in flight, the hold of an offboard-loss failsafe),
+    never from a landing, a return or a pilot's mode."""
 
     cmd: Literal["takeoff"]
     alt_m: _Finite = Field(gt=0.0, le=50.0)
+    take_control: bool = Field(default=False, strict=True)
 
 
 class DropRequest(_Request):
