@@ -14,15 +14,18 @@ update.
 
 Hot path: setpoints go out as raw MAVLink (SET_ATTITUDE_TARGET, SET_POSITION_TARGET_LOCAL_NED)
 through ``mavlink_direct``'s synchronous ``send_message``, on the event loop (the ctypes call
-packs and sends the datagram on the calling thread; the asyncio wrappers would add an executor
-round trip, ≈ 70 µs). Never through MAVSDK's offboard plugin: it re-sends the last setpoint at
-20 Hz on its own thread, so a hung event loop would keep feeding the autopilot's offboard-loss
-timer. Sent this way, a setpoint leaves only from a control step: when the control loop stops,
-the stream stops, and the autopilot's own offboard-loss failsafe (PX4 COM_OF_LOSS_T, ArduPilot
-GUID_TIMEOUT) takes over, with or without systemd. Offboard (GUIDED) is entered with a raw
-MAV_CMD_DO_SET_MODE for the same reason (MAVSDK's ``offboard.start`` needs, and starts, the
-plugin's re-sending). Everything that waits for an ack (arm, takeoff, the offboard switch,
-hold, land, the release) goes through the asyncio API.
+packs and sends the datagram; the asyncio wrappers would add an executor round trip,
+≈ 70 µs). The JSON fields name only what is set (fields left out are zero: no body rates,
+``time_boot_ms`` 0, which PX4 does not use for offboard setpoints). Never through MAVSDK's
+offboard plugin: it re-sends the last setpoint at 20 Hz on its own thread, so a hung event loop
+would keep feeding the autopilot's offboard-loss timer. Sent this way, a setpoint leaves only
+from a control step: when the control loop stops, the stream stops, and the autopilot's own
+offboard-loss failsafe (PX4 COM_OF_LOSS_T, ArduPilot GUID_TIMEOUT) takes over, with or without
+systemd. Offboard (GUIDED) is entered with a raw MAV_CMD_DO_SET_MODE for the same reason
+(MAVSDK's ``offboard.start`` needs, and starts, the plugin's re-sending). Cost, measured with
+``benchmarks/bench_mavsdk_send.py`` in a tight loop: 8.5 µs median per setpoint (quaternion,
+JSON, send) against 2.1 µs for the plugin's ``set_attitude``. Everything that waits for an ack
+(arm, takeoff, the offboard switch, hold, land, the release) goes through the asyncio API.
 
 Mode authority: every mode command (:meth:`VehicleLink.takeoff`, :meth:`start_offboard`,
 :meth:`hold`, :meth:`land`) is announced to :attr:`VehicleLink.authority`
@@ -257,7 +260,6 @@ class VehicleLink(AsyncResource):
         self._direct_sync: Any = None
         self._sp_att = MavlinkMessage(message_name="SET_ATTITUDE_TARGET")
         self._sp_pos = MavlinkMessage(message_name="SET_POSITION_TARGET_LOCAL_NED")
-        self._t0_s = time.monotonic()
         mc = config.mocap
         self._cov = Covariance(pose_covariance(mc.position_noise_m, mc.attitude_noise_rad))
         self._max_skew_us = round(mc.max_capture_skew_s * 1e6)
@@ -535,9 +537,6 @@ class VehicleLink(AsyncResource):
             log.info("re-adding %s failed: %s", url, exc)
 
     # ------------------------------------------------------------------ hot path (sync)
-    def _time_boot_ms(self) -> int:
-        return int((time.monotonic() - self._t0_s) * 1000.0) & 0xFFFFFFFF
-
     def send_attitude(
         self, *, roll_deg: float, pitch_deg: float, yaw_deg: float, thrust: float
     ) -> bool:
@@ -549,10 +548,8 @@ class VehicleLink(AsyncResource):
         w, x, y, z = euler_to_quaternion(roll_deg * _DEG, pitch_deg * _DEG, yaw_deg * _DEG)
         msg = self._sp_att
         msg.fields_json = (
-            f'{{"time_boot_ms":{self._time_boot_ms()},"target_system":{self._sysid},'
-            f'"target_component":1,"type_mask":{_ATT_TYPE_MASK},"q":[{w!r},{x!r},{y!r},{z!r}],'
-            f'"body_roll_rate":0,"body_pitch_rate":0,"body_yaw_rate":0,'
-            f'"thrust":{float(thrust)!r},"thrust_body":[0,0,0]}}'
+            f'{{"target_system":{self._sysid},"target_component":1,"type_mask":{_ATT_TYPE_MASK},'
+            f'"q":[{w!r},{x!r},{y!r},{z!r}],"thrust":{float(thrust)!r}}}'
         )
         self._direct_sync.send_message(msg)
         if self._send_trace is not None:
@@ -570,11 +567,10 @@ class VehicleLink(AsyncResource):
             return False
         msg = self._sp_pos
         msg.fields_json = (
-            f'{{"time_boot_ms":{self._time_boot_ms()},"target_system":{self._sysid},'
-            f'"target_component":1,"coordinate_frame":{_MAV_FRAME_LOCAL_NED},'
-            f'"type_mask":{_POS_TYPE_MASK},"x":{float(north_m)!r},"y":{float(east_m)!r},'
-            f'"z":{float(down_m)!r},"vx":0,"vy":0,"vz":0,"afx":0,"afy":0,"afz":0,'
-            f'"yaw":{yaw_deg * _DEG!r},"yaw_rate":0}}'
+            f'{{"target_system":{self._sysid},"target_component":1,'
+            f'"coordinate_frame":{_MAV_FRAME_LOCAL_NED},"type_mask":{_POS_TYPE_MASK},'
+            f'"x":{float(north_m)!r},"y":{float(east_m)!r},"z":{float(down_m)!r},'
+            f'"yaw":{yaw_deg * _DEG!r}}}'
         )
         self._direct_sync.send_message(msg)
         if self._send_trace is not None:
