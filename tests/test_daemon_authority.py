@@ -148,12 +148,12 @@ def test_rc_mode_change_during_hover_ends_control(hover_flight: tuple[DaemonHand
     assert gcs.set_mode(*POSCTL) == 0
     assert _wait(lambda: not d.status()["controlling"], 1.0)
     time.sleep(2.0)
+    assert _api_mode_commands(d, t_wall) == []
+    assert _sitl_mode(d) == "position"
     st = d.status()
     assert st["failsafe"] == "offboard_lost", st
     assert st["mode_overridden_by"] == "POSCTL", st
     assert st["mode_owned"] is False, st
-    assert _sitl_mode(d) == "position"
-    assert _api_mode_commands(d, t_wall) == []
     rc, r = d.mission("takeoff", "1.0", timeout_s=30)
     assert rc == 1, r
     assert r["code"] == "not_offboard", r

@@ -143,7 +143,7 @@ def _hovering_in_offboard(d: DaemonHandle) -> DaemonHandle:
     st = d.status()
     if st["controlling"] and st["flight_mode"] == "OFFBOARD":
         return d
-    if st["mode_owned"] or st["landed_state"] == "ON_GROUND":
+    if st["landed_state"] == "ON_GROUND" or st.get("mode_owned"):
         _takeoff(d)
     else:
         _land_and_take_off(d)
