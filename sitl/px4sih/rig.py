@@ -435,6 +435,8 @@ class Px4SihRig:
             truth_rate_hz=self.truth_rate_hz(),
             poses_published=self.poses_published,
             repeats_skipped=self.repeats_skipped,
+            # what the client (the daemon) commanded on the API link: {command, type, t_s}
+            api_commands=list(self.commands[-100:]),
         )
         return out
 
