@@ -1,8 +1,10 @@
 """PX4 v1.16 SIH: the autopilot and the pilot win over the daemon; ``land`` preempts; a hung
 event loop trips PX4's own offboard-loss failsafe. The daemon runs without systemd (no
 ``NOTIFY_SOCKET``). A ground station (pymavlink on the rig's forwarded GCS link) stands in
-for PX4's own failsafes and for the RC switch: PX4 SIH has no RC, so a GCS
-``MAV_CMD_DO_SET_MODE`` to POSCTL plays the pilot's switch. What the daemon commanded is read
+for PX4's own failsafes and for the pilot: PX4 SIH has no RC, and POSCTL needs manual control
+(PX4 acknowledges a switch without it but stays in offboard), so the ground station streams
+centred MANUAL_CONTROL sticks (a joystick: the SITL's ``COM_RC_IN_MODE`` is 1) and sends
+``MAV_CMD_DO_SET_MODE`` POSCTL: the pilot's switch. What the daemon commanded is read
 from the rig's record of the API link (``api_commands`` of its state).
 
 ``PX4_INSTANCE`` (default 0) chooses the PX4 instance, so that two rigs can run at once.
@@ -58,13 +60,27 @@ class Gcs:
             sitl.pymavlink_gcs_url, source_system=254, source_component=190
         )
         assert self.m.wait_heartbeat(timeout=15) is not None, "no heartbeat on the GCS link"
+        self._lock = threading.Lock()
+        self._sticks = threading.Event()
+
+    def start_sticks(self) -> None:
+        """Stream centred sticks (MANUAL_CONTROL, 20 Hz) until :meth:`close`."""
+
+        def run() -> None:
+            while not self._sticks.is_set():
+                with self._lock:
+                    self.m.mav.manual_control_send(self.sysid, 0, 0, 500, 0, 0)
+                time.sleep(0.05)
+
+        threading.Thread(target=run, name="gcs-sticks", daemon=True).start()
 
     def set_mode(self, main: int, sub: int) -> int:
         while self.m.recv_match(blocking=False) is not None:  # a full buffer drops the ack
             pass
-        self.m.mav.command_long_send(
-            self.sysid, 1, MAV_CMD_DO_SET_MODE, 0, 1.0, float(main), float(sub), 0, 0, 0, 0
-        )
+        with self._lock:
+            self.m.mav.command_long_send(
+                self.sysid, 1, MAV_CMD_DO_SET_MODE, 0, 1.0, float(main), float(sub), 0, 0, 0, 0
+            )
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline:
             ack = self.m.recv_match(type="COMMAND_ACK", blocking=True, timeout=1.0)
@@ -72,7 +88,19 @@ class Gcs:
                 return int(ack.result)
         raise AssertionError("no COMMAND_ACK for DO_SET_MODE")
 
+    def main_modes_seen(self, duration_s: float) -> list[int]:
+        """PX4's main mode in each heartbeat over ``duration_s`` (diagnostics)."""
+        seen: list[int] = []
+        deadline = time.monotonic() + duration_s
+        while time.monotonic() < deadline:
+            hb = self.m.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+            if hb is not None and hb.get_srcSystem() == self.sysid:
+                seen.append((hb.custom_mode >> 16) & 0xFF)
+        return seen
+
     def close(self) -> None:
+        self._sticks.set()
+        time.sleep(0.1)
         self.m.close()
 
 
@@ -156,9 +184,15 @@ def test_px4_rc_mode_change_during_hover(tmp_path: Any) -> None:
     daemon stops commanding at once, sends no mode command, PX4 stays in POSCTL; a
     ``takeoff`` in the air does not take control back."""
     with _fly(tmp_path, payload=False) as (d, rig, gcs):
+        gcs.start_sticks()
+        time.sleep(1.5)  # PX4 counts the manual control as present
+        assert d.status()["controlling"]
         t_rig = rig.state()["sim_time_s"]
         assert gcs.set_mode(3, 0) == 0  # POSCTL
-        assert _wait(lambda: not d.status()["controlling"], 2.0)
+        assert _wait(lambda: not d.status()["controlling"], 2.0), (
+            gcs.main_modes_seen(2.0),
+            d.status(),
+        )
         time.sleep(2.0)
         assert rig.mode_commands_since(t_rig) == []
         st = rig.state()
