@@ -111,7 +111,7 @@ class Failsafe:
             # or the pilot switched meanwhile, that mode stands.
             if not (link.authority.owned and link.state.flight_mode == "OFFBOARD"):
                 log.warning(
-                    "stale mocap: flight mode %s is not the daemon's; nothing commanded",
+                    "stale mocap: flight mode %s is not the daemon's offboard; nothing commanded",
                     link.state.flight_mode,
                 )
                 continue

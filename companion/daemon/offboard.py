@@ -137,7 +137,7 @@ class OffboardEntry:
         )
         if not own:
             log.info(
-                "handback (%s): flight mode %s is not the daemon's; nothing commanded",
+                "handback (%s): flight mode %s is not the daemon's offboard; nothing commanded",
                 reason,
                 link.state.flight_mode,
             )
