@@ -132,3 +132,18 @@ def test_take_control_and_abort_on_the_wire() -> None:
     assert validate_request("abort", {"v": 1, "cmd": "abort"}).cmd == "abort"
     with pytest.raises(RequestRefusedError):
         validate_request("abort", {"v": 1, "cmd": "abort", "now": True})
+
+
+def test_an_explicit_claim_settles_the_override() -> None:
+    """``take_control`` from the autopilot's HOLD: the override no longer stops the daemon,
+    and a later foreign mode is an override again."""
+    a, _ = _flown_to_offboard()
+    a.observe("HOLD")  # the offboard-loss failsafe
+    assert a.overridden_by == "HOLD"
+    a.claim()
+    assert a.overridden_by is None
+    assert a.owned
+    a.command("OFFBOARD")
+    a.observe("OFFBOARD")
+    a.observe("LAND")
+    assert a.overridden_by == "LAND"

@@ -64,6 +64,11 @@ class ModeAuthority:
         self.overridden_by = None
         self._accepted = frozenset({mode, self.mode}) | CONTINUATIONS.get(mode, frozenset())
 
+    def claim(self) -> None:
+        """An explicit request takes the current mode as the daemon's (``takeoff`` with
+        ``take_control`` from the autopilot's hold): the last override is settled."""
+        self.command(self.mode)
+
     def refused(self, previous: str | None) -> None:
         """The mode command was refused or failed: the daemon owns what it owned before it
         (``previous``: :attr:`commanded` before :meth:`command`)."""

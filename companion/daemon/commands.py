@@ -152,6 +152,7 @@ class MissionCommands:
                     + (f" (it yielded to {auth.overridden_by})" if auth.overridden_by else "")
                     + f": control is not taken back{hint}; land, or let the pilot fly",
                 )
+            self.link.authority.claim()
             self.recorder.event(time.monotonic(), "mode", action="take_control", flight_mode="HOLD")
         try:
             async with self.slot.hold("takeoff"):
