@@ -227,7 +227,8 @@ class DebugConfig(_Model):
     """Test hooks; all off by default and never needed in flight."""
 
     #: Serve ``companion/<vehicle>/debug_stall`` (``{"duration_s": S}``), which blocks the
-    #: control loop for S seconds so the watchdog stall can be tested.
+    #: daemon's event loop for S seconds (a hung loop: the watchdog stall and the autopilot's
+    #: offboard-loss failsafe can be tested).
     allow_stall: bool = False
 
 

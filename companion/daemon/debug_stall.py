@@ -1,5 +1,7 @@
 """``companion/<vehicle>/debug_stall`` ``{"duration_s": S}`` (``debug.allow_stall``): a test
-hook that stops the control loop (no setpoints, no watchdog feed) for S ≤ 30 s."""
+hook that blocks the daemon's event loop for S ≤ 30 s from the control loop's next iteration
+(a hung loop: no setpoint, no watchdog feed, no mission reply; MAVSDK's own threads go on, so
+the autopilot still sees heartbeats but no setpoints)."""
 
 from __future__ import annotations
 
