@@ -200,6 +200,12 @@ class FailsafeConfig(_Model):
     reconnect_initial_s: float = Field(0.5, gt=0.0)
     reconnect_max_s: float = Field(8.0, gt=0.0)
     reconnect_jitter: float = Field(0.25, ge=0.0, le=1.0)
+    #: A control loop that did not iterate for this long (a hung event loop, a blocking
+    #: call) does not resume commanding: ``loop_stalled``, nothing commanded. The autopilot's
+    #: offboard-loss failsafe has taken over, or does so once the silence reaches
+    #: COM_OF_LOSS_T; resuming the setpoints would put PX4 back into offboard on its own.
+    #: Keep it below COM_OF_LOSS_T and above ``stale_mocap_timeout_s`` (the loop's idle wake).
+    max_loop_gap_s: float = Field(0.5, gt=0.0)
     #: Offboard entry is refused when the mocap altitude and the autopilot's altitude differ
     #: by more than this, metres (the two frames disagree: a jump at the switch).
     max_mocap_autopilot_dz_m: float = Field(0.1, gt=0.0)

@@ -220,7 +220,8 @@ def test_hung_loop_without_systemd_trips_autopilot_failsafe(
 ) -> None:
     """The event loop blocked for 3 s (``debug_stall``), no systemd watchdog: no setpoint
     reaches the autopilot, so its own offboard-loss failsafe fires within COM_OF_LOSS_T plus
-    a margin; afterwards the daemon has stopped commanding and sends no mode command."""
+    a margin; afterwards the daemon has not resumed (``loop_stalled``) and sends no mode
+    command, so the autopilot keeps its hold."""
     d, _ = hover_flight
     _ensure_hovering(d)
     t_wall = time.time()
@@ -240,7 +241,7 @@ def test_hung_loop_without_systemd_trips_autopilot_failsafe(
     time.sleep(3.0)  # the stall is over
     st = d.status()
     assert not st["controlling"], st
-    assert st["failsafe"] == "offboard_lost", st
+    assert st["failsafe"] == "loop_stalled", st
     assert _sitl_mode(d) == "hold"
     assert _api_mode_commands(d, t_wall) == []
     assert -d.sitl_state()["position_ned_m"][2] > 0.5  # held in the air by the autopilot

@@ -310,8 +310,8 @@ def test_faults_watchdog_stall(flight: FaultFlight) -> None:
     """A 1.5 s hung event loop (debug hook, blocking): WATCHDOG=1 pings stop while stalled
     and resume after (under systemd, WatchdogSec would restart the daemon). No setpoint
     reaches the autopilot meanwhile (nothing re-sends them), so its offboard-loss failsafe
-    (COM_OF_LOSS_T 1 s) fires during the stall and holds; after it the daemon has stopped
-    commanding (``offboard_lost``) and sends no mode command."""
+    (COM_OF_LOSS_T 1 s) fires during the stall and holds; after it the daemon does not resume
+    (``loop_stalled``) and sends no mode command."""
     d = _hovering_in_offboard(flight.d)
     t_wall = time.time()
     r = d.query("debug_stall", {"duration_s": 1.5})
@@ -336,7 +336,7 @@ def test_faults_watchdog_stall(flight: FaultFlight) -> None:
     assert -state["position_ned_m"][2] > 0.5, state["position_ned_m"]
     st = d.status()
     assert not st["controlling"], st
-    assert st["failsafe"] == "offboard_lost", st
+    assert st["failsafe"] == "loop_stalled", st
     assert _api_mode_commands(d, t_wall) == [], "the daemon commanded a mode"
 
 

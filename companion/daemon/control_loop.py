@@ -6,7 +6,10 @@ Liveness: setpoints leave only from :meth:`FlightSequencer.step` here (raw MAVLi
 re-sends them; :mod:`companion.daemon.vehicle_link`), so if this loop stops stepping (a hung
 event loop, a blocking call) the autopilot gets no setpoint from the next sample on and its own
 offboard-loss failsafe (PX4 COM_OF_LOSS_T) fires, whether or not systemd's watchdog is there to
-restart the daemon."""
+restart the daemon. Nor does it resume when the loop runs again: an iteration that starts more
+than ``failsafe.max_loop_gap_s`` after the previous one (the loop wakes at least every
+``stale_mocap_timeout_s``) ends control (``loop_stalled``) before anything is stepped, since
+PX4 returns to offboard by itself when setpoints reappear after its failsafe."""
 
 from __future__ import annotations
 
@@ -63,6 +66,8 @@ class ControlLoop:
         self.loop_iterations = 0
         #: Frames stepped without a setpoint of their own (a backlog of mocap frames).
         self.caught_up_samples = 0
+        #: The longest gap between two iterations that ended control (s).
+        self.max_gap_s = 0.0
         self._stall_s = 0.0
 
     def request_stall(self, duration_s: float) -> None:
@@ -81,9 +86,16 @@ class ControlLoop:
 
     async def run(self) -> None:
         timeout_s = self.config.failsafe.stale_mocap_timeout_s
+        max_gap_s = self.config.failsafe.max_loop_gap_s
         seq, fs, law = self.sequencer, self.failsafe, self.sequencer.law
+        t_prev_s = time.monotonic()
         while True:
             batch = await self.mocap.wait_poses(timeout_s)
+            t_s = time.monotonic()
+            gap_s, t_prev_s = t_s - t_prev_s, t_s
+            if gap_s > max_gap_s and seq.controlling and fs.reason is None:
+                self.max_gap_s = max(self.max_gap_s, gap_s)
+                fs.trigger("loop_stalled")  # before this batch could send anything
             self.watchdog.feed()  # every iteration: liveness of the loop, not of the mocap
             self.loop_iterations += 1
             self.running.set()

@@ -9,6 +9,9 @@
   :class:`~companion.daemon.authority.ModeAuthority`) → ``offboard_lost``: commanding stops at
   once and **no** mode command is sent, then or later: the autopilot or the pilot has the
   vehicle;
+* the control loop stalled (no iteration for ``failsafe.max_loop_gap_s``: a hung event loop)
+  → ``loop_stalled``: nothing was sent meanwhile, so the autopilot's offboard-loss failsafe
+  has taken over or will; commanding does not resume and no mode is commanded;
 * MAVLink link lost → ``link_lost``: commanding stops. The autopilot's own offboard-loss
   failsafe acts on the silence. When the link is back nothing is commanded and control is not
   resumed: the mode may have changed meanwhile (the autopilot's failsafe did change it) and
@@ -59,7 +62,8 @@ class Failsafe:
         self.sequencer = sequencer
         self.mocap = mocap
         self.recorder = recorder
-        #: The active failsafe (``stale_mocap``, ``offboard_lost``, ``link_lost``) or None.
+        #: The active failsafe (``stale_mocap``, ``offboard_lost``, ``loop_stalled``,
+        #: ``link_lost``) or None.
         self.reason: str | None = None
         #: Set while a failsafe is active (for waiters: a drop's window ends early).
         self.triggered = asyncio.Event()

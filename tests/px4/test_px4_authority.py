@@ -250,25 +250,40 @@ def test_px4_land_during_goto(tmp_path: Any) -> None:
 
 def test_px4_hung_loop_without_systemd(tmp_path: Any) -> None:
     """The daemon's event loop blocked for 3 s (``debug_stall``), no systemd: no setpoint
-    reaches PX4, its offboard-loss failsafe leaves offboard within COM_OF_LOSS_T plus a
-    margin, and afterwards the daemon has stopped and sends no mode command."""
+    reaches PX4, whose offboard-loss failsafe activates within COM_OF_LOSS_T plus a margin
+    (its "Failsafe activated" status text) and takes PX4 out of offboard before the stall
+    ends (seen in PX4's 1 Hz heartbeat). Afterwards the daemon does not resume
+    (``loop_stalled``: PX4 would return to offboard by itself if setpoints came back) and
+    sends no mode command; PX4 stays out of offboard."""
     extra = "[debug]\nallow_stall = true\n"
-    with _fly(tmp_path, payload=False, extra=extra) as (d, rig, _):
+    with _fly(tmp_path, payload=False, extra=extra) as (d, rig, gcs):
         t_rig = rig.state()["sim_time_s"]
+        while gcs.m.recv_match(blocking=False) is not None:  # only what follows the stall
+            pass
         r = d.query("debug_stall", {"duration_s": 3.0})
         assert r["accepted"], r
         t0 = time.monotonic()
-        left = _wait(
-            lambda: _main_mode(rig.state()["px4_custom_mode"]) != OFFBOARD_MAIN,
-            COM_OF_LOSS_T_S + 2.0,
-            poll_s=0.02,
-        )
-        dt_s = time.monotonic() - t0
-        assert left, "PX4 stayed in offboard"
-        assert dt_s <= COM_OF_LOSS_T_S + 0.7, dt_s
-        time.sleep(3.5)  # the stall is over
+        left_s: float | None = None
+        texts: list[tuple[float, str]] = []
+        while (left_s is None or not texts) and time.monotonic() - t0 < 3.0:
+            msg = gcs.m.recv_match(type=["HEARTBEAT", "STATUSTEXT"], blocking=True, timeout=0.2)
+            if msg is None or msg.get_srcSystem() != gcs.sysid:
+                continue
+            if msg.get_type() == "STATUSTEXT":
+                texts.append((round(time.monotonic() - t0, 2), msg.text))
+            elif left_s is None and (msg.custom_mode >> 16) & 0xFF != OFFBOARD_MAIN:
+                left_s = time.monotonic() - t0
+        assert left_s is not None, ("PX4 stayed in offboard", texts)
+        failsafe = [t for t, text in texts if text.startswith("Failsafe activated")]
+        assert failsafe, texts
+        assert failsafe[0] <= COM_OF_LOSS_T_S + 0.3, texts
+        modes_after = gcs.main_modes_seen(5.0)  # the stall ends within this
         st = d.status()
         assert not st["controlling"], st
-        assert st["failsafe"] == "offboard_lost", st
+        assert st["failsafe"] == "loop_stalled", st
+        assert OFFBOARD_MAIN not in modes_after, modes_after
         assert rig.mode_commands_since(t_rig) == []
-        print(f"PX4 left offboard {dt_s:.2f} s after the stall began; then {st['flight_mode']}")
+        print(
+            f"PX4 failsafe text at {failsafe[0]:.2f} s, heartbeat out of offboard at "
+            f"{left_s:.2f} s after the stall began; then {st['flight_mode']}"
+        )
