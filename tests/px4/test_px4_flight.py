@@ -8,6 +8,7 @@ Needs a PX4 v1.16 SITL build named by ``PX4_SITL_DIR``; skipped (never passed) o
 from __future__ import annotations
 
 import math
+import os
 import time
 
 import pytest
@@ -27,6 +28,8 @@ pytestmark = [
 ]
 
 PAYLOAD_KG = 0.145
+#: The PX4 instance (``PX4_INSTANCE``, default 0): another instance lets two rigs run at once.
+INSTANCE = int(os.environ.get("PX4_INSTANCE", "0"))
 #: PX4 custom_mode of AUTO.LOITER (Hold)
 PX4_MODE_HOLD = (4 << 16) | (3 << 24)
 _HOVER = "[hover]\nsettle_s = 6.0\nsteady_s = 2.0\n"
@@ -54,7 +57,9 @@ def test_px4_takeoff_hover_standard_drop_land(tmp_path, mode):
     with finite metrics; the rig saw the release and lowered SIH_MASS), land."""
     _attach(tmp_path, PAYLOAD_KG)
     with (
-        running_px4_sih(payload_kg=PAYLOAD_KG, events=tmp_path / "events.jsonl") as sitl,
+        running_px4_sih(
+            instance=INSTANCE, payload_kg=PAYLOAD_KG, events=tmp_path / "events.jsonl"
+        ) as sitl,
         running_daemon(sitl, tmp_path / "d", mode=mode, extra=_HOVER) as d,
     ):
         wait_px4_ready(sitl, timeout_s=60.0)
@@ -109,7 +114,7 @@ def test_px4_sigterm_in_offboard_hands_back_to_hold(tmp_path):
     failsafe), which this test does not wait for."""
     _attach(tmp_path, PAYLOAD_KG)
     with (
-        running_px4_sih(payload_kg=PAYLOAD_KG) as sitl,
+        running_px4_sih(instance=INSTANCE, payload_kg=PAYLOAD_KG) as sitl,
         running_daemon(sitl, tmp_path / "d", mode="thrust", extra=_HOVER) as d,
     ):
         wait_px4_ready(sitl, timeout_s=60.0)
@@ -132,7 +137,7 @@ def test_px4_mocap_dropout_failsafe_hands_back(tmp_path):
     daemon's stale-mocap failsafe hands control back to PX4, which holds the vehicle."""
     _attach(tmp_path, PAYLOAD_KG)
     with (
-        running_px4_sih(payload_kg=PAYLOAD_KG) as sitl,
+        running_px4_sih(instance=INSTANCE, payload_kg=PAYLOAD_KG) as sitl,
         running_daemon(sitl, tmp_path / "d", mode="thrust", extra=_HOVER) as d,
     ):
         wait_px4_ready(sitl, timeout_s=60.0)
