@@ -1,5 +1,5 @@
 """Mission client of the companion daemon: ``takeoff``, ``goto``, ``drop``, ``identify``,
-``land``, ``status``.
+``land``, ``abort``, ``status``.
 
 >>> from mission import drop_sync  # doctest: +SKIP
 >>> report = drop_sync(0.095, dob="hybrid")  # doctest: +SKIP
@@ -16,6 +16,8 @@ from mission.client import (
     MissionError,
     MissionTimeoutError,
     MissionUnreachableError,
+    abort,
+    abort_sync,
     drop,
     drop_sync,
     goto,
@@ -43,6 +45,8 @@ __all__ = [
     "Reply",
     "ReplyCode",
     "StatusReply",
+    "abort",
+    "abort_sync",
     "drop",
     "drop_sync",
     "goto",

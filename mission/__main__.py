@@ -7,6 +7,7 @@
     python -m mission goto 1.0 0.5
     python -m mission identify --duration-s 30 --amplitude 0.03 --json
     python -m mission land
+    python -m mission abort
     python -m mission status --json
 
 Common options (after the command): ``--json`` prints the reply object as one JSON line,
@@ -61,6 +62,11 @@ def _build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("takeoff", parents=[common], help="take off and hover")
     p.add_argument("alt_m", type=_number_or_string, metavar="ALT_M", help="altitude, m")
+    p.add_argument(
+        "--take-control",
+        action="store_true",
+        help="in the air: also take control from a HOLD the daemon did not command",
+    )
     p = sub.add_parser("drop", parents=[common], help="release the payload")
     p.add_argument("mass_kg", type=_number_or_string, metavar="MASS_KG", help="mass, kg")
     p.add_argument(
@@ -77,7 +83,12 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--amplitude", type=_number_or_string, default=None,
                    help="±amplitude: thrust deviation, or m in position mode")  # fmt: skip
     p.add_argument("--signal", default=None, help="prbs | multisine (default: the daemon's)")
-    sub.add_parser("land", parents=[common], help="land and disarm")
+    sub.add_parser("land", parents=[common], help="land and disarm (preempts any command)")
+    sub.add_parser(
+        "abort",
+        parents=[common],
+        help="hand control back now: stop any command, autopilot holds (if the mode was ours)",
+    )
     sub.add_parser("status", parents=[common], help="print the vehicle state")
     return parser
 
@@ -88,13 +99,14 @@ _DEFAULT_TIMEOUT_S = {
     "drop": 30.0,
     "identify": 630.0,
     "land": 60.0,
+    "abort": 10.0,
     "status": 5.0,
 }
 
 
 def _args_of(ns: argparse.Namespace) -> dict[str, Any]:
     if ns.cmd == "takeoff":
-        return {"alt_m": ns.alt_m}
+        return {"alt_m": ns.alt_m, "take_control": True} if ns.take_control else {"alt_m": ns.alt_m}
     if ns.cmd == "drop":
         return {"mass_kg": ns.mass_kg, "dob": ns.dob, "method": ns.method}
     if ns.cmd == "goto":

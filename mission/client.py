@@ -62,6 +62,8 @@ __all__ = [
     "MissionError",
     "MissionTimeoutError",
     "MissionUnreachableError",
+    "abort",
+    "abort_sync",
     "drop",
     "drop_sync",
     "goto",
@@ -257,7 +259,8 @@ async def request(
 ) -> dict[str, Any]:
     """Send one mission request and return the raw reply dict.
 
-    :param cmd: ``takeoff``, ``drop``, ``goto``, ``identify``, ``land`` or ``status``.
+    :param cmd: ``takeoff``, ``drop``, ``goto``, ``identify``, ``land``, ``abort`` or
+        ``status``.
     :param args: command fields (``{"mass_kg": 0.095}``), sent unchanged.
     :param timeout_s: reply timeout, s, > 0.
     :raises MissionTimeoutError: no reply in ``timeout_s``.
@@ -319,14 +322,19 @@ async def _typed(cmd: str, model: type[_R], args: dict[str, Any], common: dict[s
 async def takeoff(
     alt_m: float,
     *,
+    take_control: bool = False,
     vehicle: str = DEFAULT_VEHICLE,
     connect: str = DEFAULT_CONNECT,
     timeout_s: float = 60.0,
     token: bytes | None = None,
 ) -> Reply:
-    """Take off and hover at ``alt_m`` metres; returns once hovering (or refused)."""
+    """Take off and hover at ``alt_m`` metres; returns once hovering (or refused).
+    ``take_control``: in the air, also from a HOLD the daemon did not command."""
     common = {"vehicle": vehicle, "connect": connect, "timeout_s": timeout_s, "token": token}
-    return await _typed("takeoff", Reply, {"alt_m": alt_m}, common)
+    args: dict[str, Any] = {"alt_m": alt_m}
+    if take_control:
+        args["take_control"] = True
+    return await _typed("takeoff", Reply, args, common)
 
 
 async def goto(
@@ -393,6 +401,18 @@ async def land(
     return await _typed("land", Reply, {}, common)
 
 
+async def abort(
+    *,
+    vehicle: str = DEFAULT_VEHICLE,
+    connect: str = DEFAULT_CONNECT,
+    timeout_s: float = 10.0,
+    token: bytes | None = None,
+) -> Reply:
+    """Hand control back now (any running command replies ``aborted``); returns at once."""
+    common = {"vehicle": vehicle, "connect": connect, "timeout_s": timeout_s, "token": token}
+    return await _typed("abort", Reply, {}, common)
+
+
 async def status(
     *,
     vehicle: str = DEFAULT_VEHICLE,
@@ -428,6 +448,11 @@ def identify_sync(**kwargs: Any) -> IdentifyReply:
 def land_sync(**kwargs: Any) -> Reply:
     """Blocking :func:`land`."""
     return asyncio.run(land(**kwargs))
+
+
+def abort_sync(**kwargs: Any) -> Reply:
+    """Blocking :func:`abort`."""
+    return asyncio.run(abort(**kwargs))
 
 
 def status_sync(**kwargs: Any) -> StatusReply:

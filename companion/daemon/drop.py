@@ -146,6 +146,16 @@ class LearningSignalSource(Protocol):
     def refinements(self, method: str | None = None) -> list[dict[str, Any]]: ...
 
 
+async def _first_set(*events: asyncio.Event) -> None:
+    """Wait until one of ``events`` is set."""
+    waits = [asyncio.ensure_future(e.wait()) for e in events]
+    try:
+        await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for w in waits:
+            w.cancel()
+
+
 class DropSequence:
     """``drop(mass)`` of the mission API, given the daemon's parts."""
 
@@ -426,11 +436,15 @@ class DropSequence:
             return refusal
         if self.slot.busy:
             return refuse(ReplyCode.BUSY, f"{self.slot.busy} in progress")
-        with self.slot.hold("drop"):
+        # Not cancellable: a land/abort preempting the drop is seen in the window wait below
+        # (the payload-state writes and the release ack always finish), and before the release.
+        async with self.slot.hold("drop", cancellable=False):
             t_hover = time.monotonic()
             refusal = await self._switch_dob(dob)
             if refusal is not None:
                 return refusal
+            if self.slot.preempted.is_set():
+                return aborted(f"preempted by {self.slot.preempted_by} before the release")
             t_switch = time.monotonic()
             d_l: NDArray[np.float64] | None = None
             if dob == "hybrid":
@@ -552,17 +566,22 @@ class DropSequence:
         try:
             async with asyncio.timeout(cfg.payload.window_s + 3.0):
                 while not law.drop_window_done:
-                    if self.failsafe.reason is not None:
+                    if self.failsafe.reason is not None or self.slot.preempted.is_set():
                         break
                     self.control.window_done.clear()
-                    await self.control.window_done.wait()
+                    await _first_set(
+                        self.control.window_done, self.slot.preempted, self.failsafe.triggered
+                    )
         except TimeoutError:
             pass
         if not law.drop_window_done or check is None:
+            why = self.failsafe.reason
+            if self.slot.preempted_by is not None:
+                why = f"preempted by {self.slot.preempted_by}"
             report.update(
                 completed=False,
                 code=ReplyCode.ABORTED,
-                error=f"window incomplete ({self.failsafe.reason})",
+                error=f"window incomplete ({why})",
             )
         else:
             w = law.drop_window()

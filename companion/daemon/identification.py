@@ -31,7 +31,7 @@ from typing import Any
 
 from companion.config import CompanionConfig
 from companion.control.excitation import ExcitationConfig, excitation_signal
-from companion.daemon.busy import CommandSlot
+from companion.daemon.busy import CommandSlot, PreemptedError
 from companion.daemon.failsafe import Failsafe
 from companion.daemon.hover import HoverDetector
 from companion.daemon.vehicle_link import VehicleLink
@@ -136,52 +136,55 @@ class IdentificationFlight:
             "samples_planned": int(r.size),
             "excursion_limit_m": ic.max_excursion_m,
         }
-        with self.slot.hold("identify"):
-            self.recorder.excitation_start(
-                time.monotonic(),
-                mode=str(mode),
-                signal=signal,
-                amplitude=amp,
-                duration_s=duration_s,
-                samples=int(r.size),
-                sample_time_s=dt_s,
-                hover_thrust=self.link.hover_thrust,
-                dob=str(law.dob_mode),
-                z_ref_m=law.z_ref_m,
-                max_excursion_m=ic.max_excursion_m,
-                seed=excitation.seed,
-            )
-            log.info(
-                "identify: %s excitation, ±%g, %.1f s (%d samples), %s mode, DOB %s",
-                signal,
-                amp,
-                duration_s,
-                r.size,
-                mode,
-                law.dob_mode,
-            )
-            seq.inject(r, max_excursion_m=ic.max_excursion_m)
-            try:
-                await self._wait()
-            finally:
-                seq.stop_injection("the identify command ended")  # cancelled: stop exciting
-                st = seq.injection
-                assert st is not None
-                stopped = st.aborted
-                if stopped is not None and self.failsafe.reason is not None:
-                    stopped = f"{stopped} (failsafe {self.failsafe.reason})"
-                figures.update(
-                    samples=st.samples,
-                    duration_s=st.samples * dt_s,
-                    max_excursion_m=st.excursion_m,
-                )
-                self.recorder.excitation_end(
+        try:
+            async with self.slot.hold("identify"):
+                self.recorder.excitation_start(
                     time.monotonic(),
-                    samples=st.samples,
-                    max_excursion_m=st.excursion_m,
-                    aborted=stopped,
+                    mode=str(mode),
+                    signal=signal,
+                    amplitude=amp,
+                    duration_s=duration_s,
+                    samples=int(r.size),
+                    sample_time_s=dt_s,
+                    hover_thrust=self.link.hover_thrust,
+                    dob=str(law.dob_mode),
+                    z_ref_m=law.z_ref_m,
+                    max_excursion_m=ic.max_excursion_m,
+                    seed=excitation.seed,
                 )
-            figures["settled"] = await self._settle() if stopped is None else False
+                log.info(
+                    "identify: %s excitation, ±%g, %.1f s (%d samples), %s mode, DOB %s",
+                    signal,
+                    amp,
+                    duration_s,
+                    r.size,
+                    mode,
+                    law.dob_mode,
+                )
+                seq.inject(r, max_excursion_m=ic.max_excursion_m)
+                try:
+                    await self._wait()
+                finally:
+                    seq.stop_injection("the identify command ended")  # cancelled: stop exciting
+                    st = seq.injection
+                    assert st is not None
+                    stopped = st.aborted
+                    if stopped is not None and self.failsafe.reason is not None:
+                        stopped = f"{stopped} (failsafe {self.failsafe.reason})"
+                    figures.update(
+                        samples=st.samples,
+                        duration_s=st.samples * dt_s,
+                        max_excursion_m=st.excursion_m,
+                    )
+                    self.recorder.excitation_end(
+                        time.monotonic(),
+                        samples=st.samples,
+                        max_excursion_m=st.excursion_m,
+                        aborted=stopped,
+                    )
+                figures["settled"] = await self._settle() if stopped is None else False
+        except PreemptedError as exc:  # land or abort: the finally above stopped it
+            return {**aborted(str(exc)), **figures}
         if stopped is not None:
             log.warning("identify: stopped after %d samples: %s", st.samples, stopped)
             return {**aborted(f"excitation stopped: {stopped}"), **figures}

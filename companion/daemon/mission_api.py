@@ -79,8 +79,16 @@ __all__ = ["MissionApiServer", "MissionHandler", "mission_key", "printable"]
 
 _log = logging.getLogger(__name__)
 
-#: Commands served; ``goto`` and ``identify`` are optional for the handler.
-SERVED_COMMANDS: tuple[str, ...] = ("takeoff", "drop", "goto", "identify", "land", "status")
+#: Commands served; ``goto``, ``identify`` and ``abort`` are optional for the handler.
+SERVED_COMMANDS: tuple[str, ...] = (
+    "takeoff",
+    "drop",
+    "goto",
+    "identify",
+    "land",
+    "abort",
+    "status",
+)
 #: Refusals logged in full per period; the rest are counted and summarised.
 REFUSALS_LOGGED_PER_PERIOD: Final = 10
 REFUSAL_LOG_PERIOD_S: Final = 10.0
@@ -95,7 +103,8 @@ class MissionHandler(Protocol):
 
     The returned dict (or pydantic model) holds at least ``accepted`` and ``code`` (see
     :mod:`companion.wire.mission`); ``v``, ``cmd`` and ``request_id`` are filled in by the server.
-    A handler may also define ``async def goto(self, req: GotoRequest)``.
+    A handler may also define ``async def goto(self, req: GotoRequest)`` and
+    ``async def abort(self, req: AbortRequest)``.
     """
 
     async def takeoff(self, req: TakeoffRequest) -> ReplyLike: ...

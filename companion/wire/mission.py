@@ -1,9 +1,9 @@
 """Mission API wire format, version 1: JSON requests and replies over zenoh queries.
 
 Each command is a zenoh queryable ``companion/<vehicle>/<cmd>``, ``cmd`` one of ``takeoff``,
-``drop``, ``land``, ``status`` (and ``goto``, ``identify`` when the daemon offers them). The
-query payload is one UTF-8 JSON object of at most :data:`MAX_REQUEST_BYTES` bytes; the reply
-payload is one JSON object. Requests::
+``drop``, ``land``, ``status`` (and ``goto``, ``identify`` and ``abort`` when the daemon offers
+them). The query payload is one UTF-8 JSON object of at most :data:`MAX_REQUEST_BYTES`
+bytes; the reply payload is one JSON object. Requests::
 
     {"v": 1, "cmd": "takeoff", "vehicle": "drone1", "alt_m": 1.5, "request_id": "…",
      "auth": {"ts": 1767225600.1, "nonce": "…", "mac": "…"}}
@@ -12,6 +12,7 @@ payload is one JSON object. Requests::
     {"v": 1, "cmd": "goto", "x_m": 1.0, "y_m": 0.5, "alt_m": null, "request_id": "…"}
     {"v": 1, "cmd": "identify", "duration_s": 30.0, "amplitude": null, "signal": null}
     {"v": 1, "cmd": "land", "request_id": "…"}
+    {"v": 1, "cmd": "abort", "request_id": "…"}
     {"v": 1, "cmd": "status", "request_id": "…"}
 
 ``v`` (required) is the protocol version; ``vehicle`` (optional, sent by the mission client)
@@ -29,7 +30,8 @@ learning-filter design (``paper``, ``weighted``, ``lifted``; ``null``: the daemo
 
 Every reply has ``{"v": 1, "cmd": …, "accepted": bool, "completed": bool, "code": str,
 "error": str | null, "request_id": …}``. A reply is sent when the command has finished
-(takeoff: hovering at the altitude; drop: the 7.7 s window recorded; land: landed), so
+(takeoff: hovering at the altitude; drop: the 7.7 s window recorded; land: landed; abort:
+control handed back), so
 ``accepted and completed`` means success; ``code`` is ``"ok"`` then and one of
 :class:`ReplyCode` otherwise. A refusal moves nothing. The drop reply (:class:`DropReport`)
 adds ``mass_kg, dob, method, l2_m, max_dev_m, ss_err_m, log`` (metres, kilograms, the flight
@@ -72,6 +74,7 @@ __all__ = [
     "REPLY_MODELS",
     "REQUEST_ID_PATTERN",
     "REQUEST_MODELS",
+    "AbortRequest",
     "ActuationMode",
     "DebugStallRequest",
     "DobSetting",
@@ -199,10 +202,16 @@ class _Request(BaseModel):
 
 
 class TakeoffRequest(_Request):
-    """Take off and hover at ``alt_m`` metres above the takeoff point (0 < alt_m ≤ 50)."""
+    """Take off and hover at ``alt_m`` metres above the takeoff point (0 < alt_m ≤ 50).
+
+    In the air the daemon takes control only from a mode it commanded itself; with
+    ``take_control`` it also takes it from the autopilot's position hold (``HOLD``) that
+    someone else chose (a daemon restarted in flight, the hold of an offboard-loss failsafe),
+    never from a landing, a return or a pilot's mode."""
 
     cmd: Literal["takeoff"]
     alt_m: _Finite = Field(gt=0.0, le=50.0)
+    take_control: bool = Field(default=False, strict=True)
 
 
 class DropRequest(_Request):
@@ -241,6 +250,13 @@ class LandRequest(_Request):
     cmd: Literal["land"]
 
 
+class AbortRequest(_Request):
+    """Hand control back now: preempt any running command, stop commanding, and switch the
+    autopilot to hold if (and only if) its mode is one the daemon commanded."""
+
+    cmd: Literal["abort"]
+
+
 class StatusRequest(_Request):
     """Report the vehicle and daemon state; moves nothing."""
 
@@ -260,6 +276,7 @@ Request = (
     | GotoRequest
     | IdentifyRequest
     | LandRequest
+    | AbortRequest
     | StatusRequest
     | DebugStallRequest
 )
@@ -271,6 +288,7 @@ REQUEST_MODELS: dict[str, type[_Request]] = {
     "goto": GotoRequest,
     "identify": IdentifyRequest,
     "land": LandRequest,
+    "abort": AbortRequest,
     "status": StatusRequest,
     "debug_stall": DebugStallRequest,
 }
@@ -377,6 +395,7 @@ REPLY_MODELS: dict[str, type[Reply]] = {
     "goto": Reply,
     "identify": IdentifyReply,
     "land": Reply,
+    "abort": Reply,
     "status": StatusReply,
     "debug_stall": Reply,
 }
