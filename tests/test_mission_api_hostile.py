@@ -111,6 +111,32 @@ async def test_genuine_request_gets_through_a_flood_on_its_key() -> None:
         assert server.replies_by_code["rate_limited"] > 20
 
 
+async def test_land_is_never_rate_limited_by_a_flood_on_its_key() -> None:
+    """A bad-token flood on the land key far beyond the per-key rate: no land request is
+    answered rate_limited, and the operator's signed land gets through at once (on the
+    drop key the same flood is rate limited)."""
+    auth = RequestAuthenticator(TOKEN, vehicle="drone1")
+    async for endpoint, server, handler in _server(authenticator=auth, rate_per_key_hz=5.0,
+                                                   burst_per_key=2):  # fmt: skip
+        key = "companion/drone1/land"
+        codes = [
+            (await asyncio.to_thread(raw_query, endpoint, key, b'{"v": 1, "cmd": "land"}'))[
+                "code"
+            ]
+            for _ in range(20)
+        ]
+        assert "rate_limited" not in codes, codes
+        assert set(codes) == {"unauthenticated"}, codes
+        drop_codes = [
+            (await asyncio.to_thread(raw_query, endpoint, "companion/drone1/drop", b"x"))["code"]
+            for _ in range(6)
+        ]
+        assert "rate_limited" in drop_codes, drop_codes
+        landed = await mission.land(connect=endpoint, token=TOKEN, timeout_s=5)
+        assert landed.ok, landed
+        assert server.replies_by_code.get("rate_limited", 0) == drop_codes.count("rate_limited")
+
+
 async def test_in_flight_bound() -> None:
     """With max_in_flight requests running (slow drops), the next one is refused busy at
     the door (the client retries it until its timeout); a slot frees when a request

@@ -5,7 +5,8 @@
 The wire format is :mod:`companion.wire.mission`. Each query goes through, in order:
 
 1. admission, on the zenoh thread that delivers it: the rate limit of its key
-   (``rate_limited``) and the bound on requests in flight (``busy``), both answered at once;
+   (``rate_limited``; never for ``land`` and ``abort``) and the bound on requests in flight
+   (``busy``; ``land`` and ``abort`` have room of their own), both answered at once;
 2. on the server's intake thread (never on the control loop's event loop): size limit
    (``oversized``) and JSON parsing (``malformed``, also for binary, nested or deep input),
    :func:`companion.wire.mission.decode_body`;
@@ -89,6 +90,9 @@ SERVED_COMMANDS: tuple[str, ...] = (
     "abort",
     "status",
 )
+#: Commands that end whatever runs: never rate limited, with in-flight room of their own.
+PREEMPTING_COMMANDS: frozenset[str] = frozenset({"land", "abort"})
+PREEMPTING_IN_FLIGHT: Final = 16
 #: Refusals logged in full per period; the rest are counted and summarised.
 REFUSALS_LOGGED_PER_PERIOD: Final = 10
 REFUSAL_LOG_PERIOD_S: Final = 10.0
@@ -329,12 +333,19 @@ class MissionApiServer(AsyncResource):
     def _callback(self, cmd: str) -> Callable[[zenoh.Query], None]:
         key = self._keys[cmd]
 
+        # land and abort are never rate limited, and have in-flight room of their own: a flood
+        # on their keys must not keep the operator's genuine request out. Every one of them is
+        # checked on the intake thread (parsing and a MAC: tens of µs), so a flood there costs
+        # CPU, not the abort; the network's access control is what keeps strangers out.
+        preempting = cmd in PREEMPTING_COMMANDS
+        limit = self._max_in_flight + (PREEMPTING_IN_FLIGHT if preempting else 0)
+
         def on_query(query: zenoh.Query) -> None:
-            if not self._rate.allow(key):
+            if not preempting and not self._rate.allow(key):
                 self._answer_now(cmd, query, ReplyCode.RATE_LIMITED, "rate limit of this key")
                 return
             with self._lock:
-                admitted = self._open and self._in_flight < self._max_in_flight
+                admitted = self._open and self._in_flight < limit
                 if admitted:
                     self._in_flight += 1
             if not admitted:
