@@ -116,8 +116,8 @@ async def test_land_is_never_rate_limited_by_a_flood_on_its_key() -> None:
     answered rate_limited, and the operator's signed land gets through at once (on the
     drop key the same flood is rate limited)."""
     auth = RequestAuthenticator(TOKEN, vehicle="drone1")
-    async for endpoint, server, handler in _server(authenticator=auth, rate_per_key_hz=5.0,
-                                                   burst_per_key=2):  # fmt: skip
+    async for endpoint, server, _ in _server(authenticator=auth, rate_per_key_hz=5.0,
+                                             burst_per_key=2):  # fmt: skip
         key = "companion/drone1/land"
         codes = [
             (await asyncio.to_thread(raw_query, endpoint, key, b'{"v": 1, "cmd": "land"}'))[
