@@ -116,6 +116,25 @@ def test_gate_sender_clock_step_is_reanchored(step_s: float) -> None:
     assert gate.take_reanchor() is None
 
 
+def test_gate_capture_time_on_the_receive_clock_survives_a_clock_step() -> None:
+    """The capture time the hover detector differentiates: on the receive clock, it goes on
+    at the frame rate across a 2 s step back of the sender's clock once re-anchored (the raw
+    stamp steps back 2 s, and the hover's velocity filter would see no time pass)."""
+    gate, s = _gate(reanchor_frames=10), Stream()
+    _acquired(gate, s)
+    s.feed(gate, 100)
+    pose, _ = s.next()
+    assert gate.check(pose, RX0_S + s.k * s.period_s + 0.002) is None
+    before_s, before_us = gate.capture_time_s(pose.t_us), pose.t_us
+    s.step_us = -2_000_000
+    s.feed(gate, 10)  # the tenth is the re-anchor
+    pose, rx_s = s.next()
+    assert gate.check(pose, rx_s) is None
+    after_s = gate.capture_time_s(pose.t_us)
+    assert after_s - before_s == pytest.approx(11 * s.period_s, abs=2e-3)
+    assert (pose.t_us - before_us) * 1e-6 == pytest.approx(11 * s.period_s - 2.0, abs=1e-6)
+
+
 def test_gate_jump_refused_and_never_changes_the_track() -> None:
     """z = 1e6 (and a 0.3 m marker swap) is refused ``jump``; the genuine frames around it
     are accepted, the track is unchanged."""

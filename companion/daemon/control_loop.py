@@ -121,6 +121,10 @@ class ControlLoop:
             self.samples += len(batch)
             z_ref_m = law.z_ref_m
             for rp in batch:
-                self.hover.update(z_m=rp.pose.z_m, t_capture_s=rp.pose.t_us * 1e-6, z_ref_m=z_ref_m)
+                self.hover.update(
+                    z_m=rp.pose.z_m,
+                    t_capture_s=self.mocap.capture_time_s(rp.pose),
+                    z_ref_m=z_ref_m,
+                )
             if law.drop_window_done:
                 self.window_done.set()

@@ -160,6 +160,13 @@ class MocapGate:
         """The tracked sender-minus-receive clock offset, s (``NaN`` before a track)."""
         return self._offset_s if self._anchored else math.nan
 
+    def capture_time_s(self, t_us: int) -> float:
+        """A sender time stamp (µs) on the receive clock, s: minus the tracked offset (which
+        includes the transport latency, a constant shift), so a re-anchored step of the
+        sender's clock does not step it. The raw stamp before a track."""
+        offset_s = self._offset_s if self._anchored else 0.0
+        return t_us * 1e-6 - offset_s
+
     # ------------------------------------------------------------------ per pose
     def check(self, pose: Pose, t_rx_s: float) -> str | None:
         """``None``: use ``pose`` (received at monotonic ``t_rx_s``); else the reason it is

@@ -312,6 +312,12 @@ class MocapInput(AsyncResource):
         with self._lock:
             return self._gate.rate_hz(time.monotonic())
 
+    def capture_time_s(self, pose: Pose) -> float:
+        """``pose``'s capture time on this host's monotonic clock, s
+        (:meth:`MocapGate.capture_time_s`: a step of the mocap host's clock does not step it).
+        A float read of the gate's offset: no lock on the hot path."""
+        return self._gate.capture_time_s(pose.t_us)
+
     @property
     def design_rate_hz(self) -> float:
         """The design's 1/Ts, Hz."""
