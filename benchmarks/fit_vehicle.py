@@ -90,12 +90,14 @@ def daemon(
 ) -> Iterator[str]:
     """A daemon on the vehicle; yields its mission endpoint."""
     h, wait_ready = vh
+    # the release check weighs the vehicle: the PX4 rig's SIH airframe is 1.0 kg without payload
+    mass = "vehicle_mass_kg = 1.0\n" if args.stack == "px4" else ""
     listen = f"tcp/127.0.0.1:{free_tcp_port()}"
     cfg = work / "daemon.toml"
     cfg.write_text(
         f'[vehicle]\nmavlink_url = "{h.mavsdk_url}"\nautopilot = "px4"\n'
         f'[zenoh]\nconnect = ["{h.zenoh_endpoint}"]\nlisten = ["{listen}"]\n'
-        f'[control]\nmode = "{args.mode}"\n'
+        f'[control]\nmode = "{args.mode}"\n{mass}'
         f'[log]\ndirectory = "{work / "logs"}"\n[state]\ndirectory = "{work / "state"}"\n'
         "[auth]\nrequired = false\n[payload]\nassume_attached_on_start = true\n"
         f"[hover]\nsettle_s = 8.0\n{extra}"
