@@ -172,6 +172,25 @@ def run(cmd: list[str]) -> str:
     return p.stdout
 
 
+_REFINE = "[predictor]\nrefine_after_drop = true\n"
+
+
+def refine(args: argparse.Namespace, out: Path, design: Path, train_logs: list[Path]) -> list[Any]:
+    """Three hybrid drops at one mass from a fit 30 % off in mass, refining after each; the
+    refined signals live in the fit's cache, so they carry from flight to flight."""
+    print("4. refinement from a fit 30 % off", flush=True)
+    fit07 = out / "fit07"
+    run(["learn", *map(str, train_logs), "--design", str(design), "--out", str(fit07),
+         "--json", "--predictor-scale", "0.7"])  # fmt: skip
+    l2 = []
+    for j in range(3):
+        r, _ = fly(args, out / f"refine_{j}", FLOWN_MASS_KG,
+                   ("drop", str(FLOWN_MASS_KG), "--dob", "hybrid"),
+                   (fit07 / "companion.toml",), _REFINE)  # fmt: skip
+        l2.append(r.get("l2_m"))
+    return l2
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--stack", choices=("px4", "builtin"), default="builtin")
@@ -182,12 +201,23 @@ def main() -> None:
     ap.add_argument("--identify-s", type=float, default=30.0)
     ap.add_argument("--attempts", type=int, default=3)
     ap.add_argument("--refine", action="store_true", help="also the refinement flights")
+    ap.add_argument("--refine-only", action="store_true",
+                    help="only step 4, reusing the design and drops in --out")  # fmt: skip
     args = ap.parse_args()
     out: Path = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, Any] = {"stack": args.stack, "mode": args.mode, "flights": 0}
     t_start = time.monotonic()
 
+    if args.refine_only:
+        design = out / "design.json"
+        train_logs = [sorted((out / f"train_{m:.3f}").glob("try*/logs/*.mcap"))[-1]
+                      for m in TRAIN_MASSES_KG]  # fmt: skip
+        results["refine_l2_m"] = refine(args, out, design, train_logs)
+        (out / "results-refine.json").write_text(json.dumps(results, indent=2, default=str))
+        l2 = results["refine_l2_m"]
+        print("refinement l2:", l2, "third/first", round(l2[2] / l2[0], 3))
+        return
     print(f"[{args.stack} {args.mode}] 1. identification flight", flush=True)
     ident, ident_logs = fly(args, out / "identify", FLOWN_MASS_KG,
                             ("identify", "--duration-s", str(args.identify_s)))  # fmt: skip
@@ -228,20 +258,8 @@ def main() -> None:
     results["table"] = table
 
     if args.refine:
-        print("4. refinement from a fit 30 % off", flush=True)
-        fit07 = out / "fit07"
-        run(["learn", *map(str, train_logs), "--design", str(design), "--out", str(fit07),
-             "--json", "--predictor-scale", "0.7"])  # fmt: skip
-        refine = "[predictor]\nrefine_after_drop = true\n"
-        l2 = []
-        # one state directory for the three flights: the refined cache persists between them
-        for j in range(3):
-            r, _ = fly(args, out / f"refine_{j}", FLOWN_MASS_KG,
-                       ("drop", str(FLOWN_MASS_KG), "--dob", "hybrid"),
-                       (fit07 / "companion.toml",), refine)  # fmt: skip
-            l2.append(r.get("l2_m"))
-            results["flights"] += 1
-        results["refine_l2_m"] = l2
+        results["refine_l2_m"] = refine(args, out, design, train_logs)
+        results["flights"] += 3
     results["wall_s"] = round(time.monotonic() - t_start, 1)
     (out / "results.json").write_text(json.dumps(results, indent=2, default=str))
 
