@@ -199,6 +199,8 @@ def main() -> None:
     ap.add_argument("--instance", type=int, default=0, help="PX4 instance")
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--identify-s", type=float, default=30.0)
+    ap.add_argument("--identify-amplitude", default=None,
+                    help="excitation ±amplitude (default: the daemon's)")  # fmt: skip
     ap.add_argument("--attempts", type=int, default=3)
     ap.add_argument("--refine", action="store_true", help="also the refinement flights")
     ap.add_argument("--refine-only", action="store_true",
@@ -219,8 +221,9 @@ def main() -> None:
         print("refinement l2:", l2, "third/first", round(l2[2] / l2[0], 3))
         return
     print(f"[{args.stack} {args.mode}] 1. identification flight", flush=True)
-    ident, ident_logs = fly(args, out / "identify", FLOWN_MASS_KG,
-                            ("identify", "--duration-s", str(args.identify_s)))  # fmt: skip
+    amplitude = () if args.identify_amplitude is None else ("--amplitude", args.identify_amplitude)
+    command = ("identify", "--duration-s", str(args.identify_s), *amplitude)
+    ident, ident_logs = fly(args, out / "identify", FLOWN_MASS_KG, command)
     results["identify"] = ident
     design = out / "design.json"
     run(["identify", *map(str, ident_logs), "--out", str(design),
