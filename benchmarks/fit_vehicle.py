@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import shutil
 import subprocess
 import sys
 import time
@@ -142,7 +143,9 @@ def fly(
     reply: dict[str, Any] = {}
     for attempt in range(args.attempts):
         w = work / f"try{attempt}"
-        w.mkdir(parents=True, exist_ok=True)
+        if w.exists():  # a fresh vehicle, daemon state and log directory for every flight
+            shutil.rmtree(w)
+        w.mkdir(parents=True)
         t0 = time.monotonic()
         with vehicle(args, w, payload_kg) as vh, daemon(args, vh, w, configs, extra) as listen:
             r = mission(listen, "takeoff", "1.0")
