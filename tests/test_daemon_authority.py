@@ -10,6 +10,7 @@ NAV_LAND / NAV_TAKEOFF on the API link after the moment in question.
 
 from __future__ import annotations
 
+import secrets
 import threading
 import time
 from collections.abc import Iterator
@@ -117,7 +118,12 @@ def hover_flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Dae
     """One PX4 thrust-mode daemon for the tests without a payload (in file order)."""
     tmp = tmp_path_factory.mktemp("authority")
     extra = "[debug]\nallow_stall = true\n"
-    with running_sitl() as sitl, running_daemon(sitl, tmp / "daemon", extra=extra) as d:
+    # debug_stall is served only to signed requests: the daemon gets a token
+    token = secrets.token_hex(16).encode()
+    with (
+        running_sitl() as sitl,
+        running_daemon(sitl, tmp / "daemon", extra=extra, token=token) as d,
+    ):
         gcs = Gcs(sitl.pymavlink_gcs_url)
         try:
             yield d, gcs
@@ -225,7 +231,7 @@ def test_hung_loop_without_systemd_trips_autopilot_failsafe(
     d, _ = hover_flight
     _ensure_hovering(d)
     t_wall = time.time()
-    r = d.query("debug_stall", {"duration_s": 3.0})
+    r = d.query("debug_stall", {"v": 1, "cmd": "debug_stall", "duration_s": 3.0})
     assert r["accepted"], r
 
     def failsafe_events() -> list[dict[str, Any]]:
