@@ -13,6 +13,7 @@ from the rig's record of the API link (``api_commands`` of its state).
 from __future__ import annotations
 
 import os
+import secrets
 import threading
 import time
 from typing import Any
@@ -151,7 +152,7 @@ def _wait(pred: Any, timeout_s: float, poll_s: float = 0.05) -> bool:
     return bool(pred())
 
 
-def _fly(tmp_path: Any, *, payload: bool, extra: str = "") -> Any:
+def _fly(tmp_path: Any, *, payload: bool, extra: str = "", token: bytes | None = None) -> Any:
     """Context: (daemon, rig, gcs) hovering at 1 m under the daemon's offboard control."""
     import contextlib
 
@@ -163,7 +164,9 @@ def _fly(tmp_path: Any, *, payload: bool, extra: str = "") -> Any:
             )
         with (
             running_px4_sih(instance=INSTANCE, payload_kg=PAYLOAD_KG) as sitl,
-            running_daemon(sitl, tmp_path / "d", mode="thrust", extra=_HOVER + extra) as d,
+            running_daemon(
+                sitl, tmp_path / "d", mode="thrust", extra=_HOVER + extra, token=token
+            ) as d,
         ):
             wait_px4_ready(sitl, timeout_s=60.0)
             rig, gcs = Rig(sitl), Gcs(sitl)
@@ -256,11 +259,13 @@ def test_px4_hung_loop_without_systemd(tmp_path: Any) -> None:
     (``loop_stalled``: PX4 would return to offboard by itself if setpoints came back) and
     sends no mode command; PX4 stays out of offboard."""
     extra = "[debug]\nallow_stall = true\n"
-    with _fly(tmp_path, payload=False, extra=extra) as (d, rig, gcs):
+    # debug_stall is served only to signed requests: the daemon gets a token
+    token = secrets.token_hex(16).encode()
+    with _fly(tmp_path, payload=False, extra=extra, token=token) as (d, rig, gcs):
         t_rig = rig.state()["sim_time_s"]
         while gcs.m.recv_match(blocking=False) is not None:  # only what follows the stall
             pass
-        r = d.query("debug_stall", {"duration_s": 3.0})
+        r = d.query("debug_stall", {"v": 1, "cmd": "debug_stall", "duration_s": 3.0})
         assert r["accepted"], r
         t0 = time.monotonic()
         left_s: float | None = None
