@@ -277,6 +277,12 @@ class ReleaseCheckConfig(_Model):
     z_p: float = Field(1.0, gt=0.0)
     z_vel_p: float = Field(4.0, gt=0.0)
     z_vel_i: float = Field(2.0, ge=0.0)
+    #: Position mode: whether the verdict acts (stops d̂_l when nothing fell, sets the
+    #: payload state and the reply code) or is only reported. Off by default: through PX4's
+    #: EKF2 on vision the estimate's first second is not a reliable weight — three releases
+    #: of the same 0.145 kg on PX4 v1.16 SIH gave ratios 0.23, 0.69 and 1.01 — so the ack
+    #: alone decides there. Thrust mode always acts (ratios 0.84–1.09 on every vehicle).
+    position_mode_acts: bool = False
 
     @model_validator(mode="after")
     def _window(self) -> ReleaseCheckConfig:

@@ -119,6 +119,24 @@ def test_payload_that_does_not_fall_is_unconfirmed_and_stops_the_signal() -> Non
     assert sup.payload_after is PayloadAfter.RELEASE_PENDING
 
 
+def test_position_mode_verdict_is_only_reported() -> None:
+    """Position mode, nothing hooked: the verdict (``release_unconfirmed``) is reported, but by
+    default (``position_mode_acts`` off: through PX4's EKF2 the first second is no reliable
+    weight) it neither cuts d̂_l nor sets the payload state; the accepted ack decides."""
+    f = _fly(dob="hybrid", d_l=D_L, plant_payload_kg=0.0, mode=ActuationMode.POSITION)
+    sup = f.supervisor
+    assert sup is not None
+    assert not sup.physics_acts
+    assert sup.check is not None
+    assert sup.check.outcome is ReleaseOutcome.UNCONFIRMED, sup.check
+    assert sup.learning_stopped is None
+    t = np.array([m["t_s"] for m in f.messages["/dob"]]) - f.t_drop_s
+    d_l = np.array([m["d_hat_l"] for m in f.messages["/dob"]])
+    assert np.any(d_l[t > 1.05])
+    assert sup.payload_after is PayloadAfter.RELEASED
+    assert sup.to_json()["physics_acts"] is False
+
+
 @pytest.mark.parametrize(
     ("kw", "seed"),
     [

@@ -547,7 +547,7 @@ class DropSequence:
             "release verdict: %s",
             json.dumps(verdict),
         )
-        if sup.refused or outcome is ReleaseOutcome.UNCONFIRMED:
+        if sup.refused or (outcome is ReleaseOutcome.UNCONFIRMED and sup.physics_acts):
             # Refused, or nothing fell: no drop window to report (d̂_l was stopped); the
             # payload state says what is known.
             refused = sup.refused
@@ -585,7 +585,7 @@ class DropSequence:
             )
         else:
             w = law.drop_window()
-            ok = check.outcome is ReleaseOutcome.CONFIRMED
+            ok = check.outcome is ReleaseOutcome.CONFIRMED or not sup.physics_acts
             try:
                 met = compute_drop_metrics(
                     w.t_s, w.z_m, w.z_ref_m, t_release_s, cfg.payload.window_s, 1.0 / law.dt_s

@@ -31,7 +31,9 @@ estimate over the same samples (``ratio``), see :class:`~companion.config.Releas
 :class:`ReleaseSupervisor` applies the rules of one release (the daemon's drop and the
 in-process flights alike): d̂_l stops at once on a refused ack (NACK), on no ack within
 ``payload.release.ack_timeout_s`` and on a ``release_unconfirmed`` check; the payload state
-afterwards (:attr:`ReleaseSupervisor.payload_after`):
+afterwards (:attr:`ReleaseSupervisor.payload_after`; in position mode the verdict is only
+reported unless ``payload.release_check.position_mode_acts``, and the ack alone decides:
+accepted → released, else release_pending):
 
 ===================  =====================  ===================  ===================
 ack                  confirmed              mass_mismatch        unconfirmed
@@ -246,6 +248,9 @@ class ReleaseSupervisor:
         self._vehicle_mass_kg = config.control.vehicle_mass_kg
         self._hover_command = law.drop_command_u
         self._dob_on = law.dob_mode != "none"  # the setting the drop began with
+        #: Whether the physics verdict acts (else it is only reported; see
+        #: ``payload.release_check.position_mode_acts``).
+        self.physics_acts = law.mode == "thrust" or self._check_cfg.position_mode_acts
         #: The final ack: ``None`` not yet in; else the MAV_RESULT or ``"timeout"``.
         self.ack_result: int | str | None = None
         self.check: ReleaseCheck | None = None
@@ -290,7 +295,11 @@ class ReleaseSupervisor:
                 design=self.law.design,
                 dob_on=self._dob_on,
             )
-            if self.check is not None and self.check.outcome is ReleaseOutcome.UNCONFIRMED:
+            if (
+                self.physics_acts
+                and self.check is not None
+                and self.check.outcome is ReleaseOutcome.UNCONFIRMED
+            ):
                 self._stop_learning(ReleaseOutcome.UNCONFIRMED.value)
         return self.check
 
@@ -303,6 +312,10 @@ class ReleaseSupervisor:
     def payload_after(self) -> PayloadAfter:
         """The payload state to persist now (see the module docstring's table)."""
         fell = self.check is not None and self.check.outcome is not ReleaseOutcome.UNCONFIRMED
+        if not self.physics_acts:  # the ack alone decides
+            if self.accepted:
+                return PayloadAfter.RELEASED
+            return PayloadAfter.RELEASE_PENDING
         if self.accepted:
             if self.check is None or not fell:
                 return PayloadAfter.RELEASE_PENDING
@@ -319,4 +332,5 @@ class ReleaseSupervisor:
             "check": None if self.check is None else self.check.to_json(),
             "learning_stopped": self.learning_stopped,
             "payload_after": self.payload_after.value,
+            "physics_acts": self.physics_acts,
         }
