@@ -98,6 +98,7 @@ from companion.daemon.failsafe import Failsafe
 from companion.daemon.flight_vehicle import MavsdkFlightVehicle
 from companion.daemon.hover import HoverDetector
 from companion.daemon.payload import PayloadTracker
+from companion.daemon.readiness import in_control_refusal
 from companion.daemon.state_store import PayloadState, StateStoreError
 from companion.daemon.state_store import VehicleState as PayloadRecord
 from companion.daemon.vehicle_link import VehicleLink
@@ -230,15 +231,11 @@ class DropSequence:
         full = disk_refusal(cfg)  # the drop writes the state file and its log
         if full is not None:
             return full
-        if self.failsafe.reason is not None:
-            return refuse(ReplyCode.FAILSAFE, f"failsafe active: {self.failsafe.reason}")
-        st = self.link.state
-        if not st.armed:
-            return refuse(ReplyCode.NOT_ARMED, "the vehicle is not armed")
-        if not self.sequencer.controlling or st.flight_mode != "OFFBOARD":
-            return refuse(
-                ReplyCode.NOT_OFFBOARD, f"not in offboard control (mode {st.flight_mode})"
-            )
+        refusal = in_control_refusal(
+            failsafe=self.failsafe, link=self.link, sequencer=self.sequencer
+        )
+        if refusal is not None:
+            return refusal
         if dob not in _DOB_SETTINGS:
             return refuse(ReplyCode.INVALID_ARGUMENT, f"unknown dob {dob!r}")
         if method not in METHODS:

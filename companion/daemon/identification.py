@@ -34,6 +34,7 @@ from companion.control.excitation import ExcitationConfig, excitation_signal
 from companion.daemon.busy import CommandSlot, PreemptedError
 from companion.daemon.failsafe import Failsafe
 from companion.daemon.hover import HoverDetector
+from companion.daemon.readiness import in_control_refusal
 from companion.daemon.vehicle_link import VehicleLink
 from companion.flight.sequencer import FlightSequencer
 from companion.flightlog.recorder import FlightRecorder
@@ -90,15 +91,11 @@ class IdentificationFlight:
                 f"amplitude {amp:g}{unit} exceeds identify.max_"
                 f"{'thrust_amplitude' if unit == '' else 'position_amplitude_m'} = {max_amp:g}",
             )
-        if self.failsafe.reason is not None:
-            return refuse(ReplyCode.FAILSAFE, f"failsafe active: {self.failsafe.reason}")
-        st = self.link.state
-        if not st.armed:
-            return refuse(ReplyCode.NOT_ARMED, "the vehicle is not armed")
-        if not self.sequencer.controlling or st.flight_mode != "OFFBOARD":
-            return refuse(
-                ReplyCode.NOT_OFFBOARD, f"not in offboard control (mode {st.flight_mode})"
-            )
+        refusal = in_control_refusal(
+            failsafe=self.failsafe, link=self.link, sequencer=self.sequencer
+        )
+        if refusal is not None:
+            return refusal
         if not self.hover.hovering:
             return refuse(
                 ReplyCode.NOT_HOVERING, "the vehicle is not hovering steadily within tolerance"

@@ -100,7 +100,7 @@ from companion.daemon import preflight
 from companion.daemon.authority import ModeAuthority
 from companion.errors import VehicleLinkError
 from companion.tasks import AsyncResource, cancel_and_wait
-from companion.wire.frames import pose_to_ned
+from companion.wire.frames import pose_to_ned, quat_from_euler
 from companion.wire.pose import Pose
 
 __all__ = [
@@ -109,7 +109,6 @@ __all__ = [
     "VehicleLink",
     "VehicleState",
     "backoff_delays",
-    "euler_to_quaternion",
     "pose_covariance",
 ]
 
@@ -201,24 +200,6 @@ def pose_covariance(position_noise_m: float, attitude_noise_rad: float) -> list[
     """
     variances = [position_noise_m**2] * 3 + [attitude_noise_rad**2] * 3
     return [variances[row] if col == row else 0.0 for row in range(6) for col in range(row, 6)]
-
-
-def euler_to_quaternion(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, ...]:
-    """The unit quaternion (w, x, y, z) of the intrinsic Z-Y-X (yaw, pitch, roll) rotation,
-    the attitude convention of SET_ATTITUDE_TARGET.
-
-    >>> [round(v, 6) for v in euler_to_quaternion(0.0, 0.0, math.pi / 2)]
-    [0.707107, 0.0, 0.0, 0.707107]
-    """
-    cr, sr = math.cos(roll_rad * 0.5), math.sin(roll_rad * 0.5)
-    cp, sp = math.cos(pitch_rad * 0.5), math.sin(pitch_rad * 0.5)
-    cy, sy = math.cos(yaw_rad * 0.5), math.sin(yaw_rad * 0.5)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
 
 
 class ModeCommandError(RuntimeError):
@@ -545,7 +526,7 @@ class VehicleLink(AsyncResource):
         if not self.link_up:
             self.setpoints_skipped += 1
             return False
-        w, x, y, z = euler_to_quaternion(roll_deg * _DEG, pitch_deg * _DEG, yaw_deg * _DEG)
+        w, x, y, z = quat_from_euler(roll_deg * _DEG, pitch_deg * _DEG, yaw_deg * _DEG)
         msg = self._sp_att
         msg.fields_json = (
             f'{{"target_system":{self._sysid},"target_component":1,"type_mask":{_ATT_TYPE_MASK},'
