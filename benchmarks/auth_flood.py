@@ -41,7 +41,10 @@ from mission import client  # noqa: E402
 _HEALTH = ("samples", "missed_samples", "caught_up_samples", "max_sample_gap_s")
 
 
-def _payloads(kind: str, keys: list[str], vehicle: str, n: int) -> list[tuple[str, bytes]]:
+def flood_payloads(
+    kind: str, keys: list[str], vehicle: str, n: int = 2000
+) -> list[tuple[str, bytes]]:
+    """``n`` (key, payload) pairs of ``kind``, round-robin over the command ``keys``."""
     out = []
     for i in range(n):
         cmd = keys[i % len(keys)]
@@ -58,8 +61,9 @@ def _payloads(kind: str, keys: list[str], vehicle: str, n: int) -> list[tuple[st
     return out
 
 
-class _Flood:
-    """Sends the payloads at ``rate_hz`` from its own thread; counts replies by code."""
+class Flood:
+    """Sends the payloads at ``rate_hz`` from its own thread (its own zenoh client session);
+    counts replies by code. Also used by ``flood_drop.py`` and ``soak.py``."""
 
     def __init__(self, connect: str, payloads: list[tuple[str, bytes]], rate_hz: float) -> None:
         self._session = open_session(connect=[connect], mode="client")
@@ -150,8 +154,8 @@ def main(argv: list[str] | None = None) -> int:
     if first.get("code") != "ok":
         print(f"status not readable before the flood: {first}", flush=True)
         return 2
-    payloads = _payloads(args.kind, args.keys.split(","), args.vehicle, 2000)
-    flood = _Flood(args.connect, payloads, args.rate_hz)
+    payloads = flood_payloads(args.kind, args.keys.split(","), args.vehicle)
+    flood = Flood(args.connect, payloads, args.rate_hz)
     print(
         f"flood: {args.kind} at {args.rate_hz:g}/s on {args.keys} for {args.duration_s:g} s; "
         f"before: {_health(first, first)}",

@@ -365,6 +365,7 @@ class MissionCommands:
             "samples": self.control.samples,
             "missed_samples": self.law.missed_samples,
             "caught_up_samples": self.control.caught_up_samples,
+            "max_sample_gap_s": self.control.max_sample_gap_s,
             "setpoints_sent": link.setpoints_sent,
             "vision_sent": link.vision_sent,
             "vision_restamped": link.vision_restamped,

@@ -68,6 +68,8 @@ class ControlLoop:
         self.caught_up_samples = 0
         #: The longest gap between two iterations that ended control (s).
         self.max_gap_s = 0.0
+        #: The longest time between two stepped batches while controlling (s, loop clock).
+        self.max_sample_gap_s = 0.0
         self._stall_s = 0.0
 
     def request_stall(self, duration_s: float) -> None:
@@ -89,6 +91,7 @@ class ControlLoop:
         max_gap_s = self.config.failsafe.max_loop_gap_s
         seq, fs, law = self.sequencer, self.failsafe, self.sequencer.law
         t_prev_s = time.monotonic()
+        t_prev_step_s: float | None = None  # the last stepped batch while controlling
         while True:
             batch = await self.mocap.wait_poses(timeout_s)
             t_s = time.monotonic()
@@ -114,6 +117,12 @@ class ControlLoop:
                 continue
             if seq.controlling and fs.reason is None and self._mode_taken():
                 fs.trigger("offboard_lost")
+            if seq.controlling:
+                if t_prev_step_s is not None and t_s - t_prev_step_s > self.max_sample_gap_s:
+                    self.max_sample_gap_s = t_s - t_prev_step_s
+                t_prev_step_s = t_s
+            else:
+                t_prev_step_s = None
             self.caught_up_samples += len(batch) - 1
             # Nothing is stepped or sent while the link is down or a failsafe is being handled.
             commanding = self.link.link_up and fs.reason is None
