@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import itertools
 import json
 import secrets
 import sys
@@ -62,6 +63,28 @@ def _status(d: DaemonHandle) -> dict[str, Any]:
     )
 
 
+def _seq_gaps(
+    poses: list[tuple[float, dict[str, Any]]], t0_s: float, dropouts_s: list[float], span_s: float
+) -> list[dict[str, Any]]:
+    """Each gap in the logged poses' ``seq`` after ``t0_s`` (monotonic): when (s after
+    ``t0_s``, the receive time of the pose after it), how many frames, the receive-time gap,
+    and whether it falls within ``span_s`` after a dropout was injected."""
+    gaps = []
+    for (_, a), (_, b) in itertools.pairwise(poses):
+        n = (int(b["seq"]) - int(a["seq"])) & 0xFFFFFFFF
+        if n > 1 and b["t_s"] >= t0_s:
+            in_dropout = any(0.0 <= b["t_s"] - t <= span_s for t in dropouts_s)
+            gaps.append(
+                {
+                    "t_s": round(b["t_s"] - t0_s, 3),
+                    "missed": n - 1,
+                    "rx_gap_s": round(b["t_s"] - a["t_s"], 4),
+                    "in_dropout": in_dropout,
+                }
+            )
+    return gaps
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     ap.add_argument("--duration-s", type=float, default=600.0, help="hover time, s")
@@ -85,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     samples: list[tuple[float, float, float]] = []  # (t, rss MB, cpu %)
     glitches = 0
     dropout_missed: list[int] = []  # missed_samples across each dropout (SITL-withheld)
+    dropouts_s: list[float] = []  # monotonic injection times
     token = secrets.token_hex(16).encode() if flooding else None
     flood = None
     with (
@@ -110,6 +134,7 @@ def main(argv: list[str] | None = None) -> int:
             while (now := time.monotonic()) < t0 + args.duration_s:
                 if args.glitch_every_s > 0 and now >= next_glitch:
                     before = _status(d)["missed_samples"]
+                    dropouts_s.append(time.monotonic())
                     d.fault({"fault": "mocap_dropout", "duration_s": args.glitch_s})
                     time.sleep(args.glitch_s + 0.5)
                     dropout_missed.append(_status(d)["missed_samples"] - before)
@@ -127,7 +152,10 @@ def main(argv: list[str] | None = None) -> int:
                 flood.stop()
         sitl_mode = d.sitl_state()["flight_mode"]
         exit_s = d.sigterm()
-        log_ok = not d.log().truncated
+        flight_log = d.log()
+        log_ok = not flight_log.truncated
+    gaps = _seq_gaps(flight_log["/pose"], t0, dropouts_s, args.glitch_s + 0.5)
+    outside = [g for g in gaps if not g["in_dropout"]]
     start = [s for s in samples if s[0] <= samples[0][0] + window_s]
     end = [s for s in samples if s[0] >= samples[-1][0] - window_s]
     rss0, rss1 = _mean([s[1] for s in start]), _mean([s[1] for s in end])
@@ -168,6 +196,9 @@ def main(argv: list[str] | None = None) -> int:
         "flood_replies": flood.snapshot()[1] if flood is not None else {},
         "sigterm_exit_s": round(exit_s, 3),
         "log_finished": log_ok,
+        "log_seq_gaps_outside_dropouts": outside,
+        "log_missed_outside_dropouts": sum(g["missed"] for g in outside),
+        "log_missed_in_dropouts": sum(g["missed"] for g in gaps if g["in_dropout"]),
         "pass": ok,
     }
     print(json.dumps(result, indent=2))

@@ -175,14 +175,18 @@ def _wait(pred: Any, timeout_s: float, poll_s: float = 0.1) -> bool:
 
 def test_faults_ready_and_short_mocap_dropout(flight: FaultFlight) -> None:
     """READY=1 was sent; a 0.1 s mocap dropout trips no failsafe: the daemon keeps control
-    and the vehicle stays in offboard within tolerance."""
+    and the vehicle stays in offboard within tolerance. Status counts the withheld frames
+    (``missed_samples``) and the gap (``max_sample_gap_s`` ≥ the dropout, less one frame)."""
     d = flight.d
     assert _wait(lambda: flight.notify.times("READY=1"), 2.0), flight.notify.messages
     _takeoff(d)
+    st0 = d.status()
     t_wall = time.time()
     d.fault({"fault": "mocap_dropout", "duration_s": 0.1})
     time.sleep(1.5)
     st = d.status()
+    assert st["missed_samples"] - st0["missed_samples"] >= 8, (st0, st)
+    assert st["max_sample_gap_s"] >= 0.08, st
     assert st["failsafe"] is None, st
     assert st["controlling"], st
     assert d.sitl_state()["flight_mode"] == "offboard"
