@@ -3,19 +3,23 @@
 Usage::
 
     .venv/bin/python benchmarks/flood_drop.py [--n 3] [--rate-hz 200] [--keys drop,status,land]
-        [--mass-kg 0.095] [--json FILE]
+        [--mass-kg 0.095] [--settle-s 5] [--json FILE]
 
 Each drop on a fresh built-in SITL (``python -m sitl``, the payload hooked again) with a fresh
 daemon (``companion run`` with a token, the payload assumed attached), in separate processes
-on loopback: ``mission takeoff 1.0``, ``mission drop MASS --dob hybrid``, ``mission land``,
-each signed with the vehicle's token. ``--n`` quiet drops and ``--n`` flooded drops,
-alternating (quiet first); in a flooded one :class:`auth_flood.Flood` sends ``--rate-hz``
-bad-token requests per second round-robin over ``--keys`` from before the takeoff until the
-drop reply. The daemon's CPU (% of one core, psutil) is measured over that same span.
+on loopback: ``mission takeoff 1.0``, ``--settle-s`` of hover, ``mission drop MASS --dob
+hybrid``, ``mission land``, each signed with the vehicle's token. The settling time keeps the
+drops comparable: right after the takeoff the l2 still falls with every second of hover, and
+the flood delays the drop request (``rate_limited`` refusals, retried by the client) by up to
+a second. ``--n`` quiet drops and ``--n`` flooded drops, alternating (quiet first); in a
+flooded one :class:`auth_flood.Flood` sends ``--rate-hz`` bad-token requests per second
+round-robin over ``--keys`` from before the takeoff until the drop reply. The daemon's CPU
+(% of one core, psutil) is measured over that same span.
 
 Prints one row per drop (l2, max dev, the drop window's ``missed_samples`` and
-``max_sample_gap_s``, daemon CPU, the flood's requests and replies by code) and the mean of
-the quiet and the flooded drops. A plain script: it prints figures and judges nothing.
+``max_sample_gap_s``, daemon CPU, how long the ``mission drop`` command took, the flood's
+requests and replies by code) and the mean of the quiet and the flooded drops. A plain
+script: it prints figures and judges nothing.
 """
 
 from __future__ import annotations
@@ -70,7 +74,10 @@ def fly_drop(work: Path, args: argparse.Namespace, flooded: bool) -> dict[str, A
         try:
             rc, reply = d.mission("takeoff", "1.0", timeout_s=90)
             if rc == 0:
+                time.sleep(args.settle_s)
+                t_drop = time.monotonic()
                 rc, reply = d.mission("drop", str(args.mass_kg), "--dob", "hybrid", timeout_s=90)
+                row["drop_cmd_s"] = time.monotonic() - t_drop
         finally:
             cpu1_s, t1 = _cpu_s(proc), time.monotonic()
             if flood is not None:
@@ -109,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate-hz", type=float, default=200.0, help="flood requests per second")
     ap.add_argument("--keys", default="drop,status,land", help="command keys flooded")
     ap.add_argument("--mass-kg", type=float, default=0.095)
+    ap.add_argument("--settle-s", type=float, default=5.0, help="hover before the drop, s")
     ap.add_argument("--json", type=Path, default=None, help="write every row here")
     args = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="flood-drop-"))
@@ -124,19 +132,21 @@ def main(argv: list[str] | None = None) -> int:
             )
     print(
         f"\nhybrid drop {args.mass_kg} kg, built-in SITL; flood: bad_token at "
-        f"{args.rate_hz:g}/s on {args.keys}, takeoff to drop reply"
+        f"{args.rate_hz:g}/s on {args.keys}, takeoff to drop reply; {args.settle_s:g} s "
+        "hover before the drop"
     )
     print(
         "| case | code | l2 m | max dev m | missed_samples | max_sample_gap_s | daemon CPU % "
-        "| flood sent | flood replies |"
+        "| drop command s | flood sent | flood replies |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(
             f"| {r['case']} | {r['code']} | {_fmt(r['l2_m'], '.4f')} | "
             f"{_fmt(r['max_dev_m'], '.4f')} | {_fmt(r['missed_samples'], 'd')} | "
             f"{_fmt(r['max_sample_gap_s'], '.4f')} | {r['cpu_percent']:.1f} | "
-            f"{r.get('sent', '-')} | {dict(Counter(r.get('replies', {}))) or '-'} |"
+            f"{_fmt(r.get('drop_cmd_s'), '.2f')} | {r.get('sent', '-')} | "
+            f"{dict(Counter(r.get('replies', {}))) or '-'} |"
         )
     for case in ("quiet", "flood"):
         sel = [r for r in rows if r["case"] == case and r["completed"]]
@@ -144,7 +154,8 @@ def main(argv: list[str] | None = None) -> int:
             f"| mean {case} ({len(sel)} completed) | | {_fmt(_mean(sel, 'l2_m'), '.4f')} | "
             f"{_fmt(_mean(sel, 'max_dev_m'), '.4f')} | {_fmt(_mean(sel, 'missed_samples'), '.2f')} "
             f"| {_fmt(_mean(sel, 'max_sample_gap_s'), '.4f')} | "
-            f"{_fmt(_mean(sel, 'cpu_percent'), '.1f')} | | |"
+            f"{_fmt(_mean(sel, 'cpu_percent'), '.1f')} | {_fmt(_mean(sel, 'drop_cmd_s'), '.2f')} "
+            "| | |"
         )
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=2, default=str), encoding="utf-8")
